@@ -1,0 +1,1 @@
+"""Services that wire the orthosis core library to the Zenoh bus: one package per process."""

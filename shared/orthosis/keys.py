@@ -1,0 +1,106 @@
+"""Every Zenoh key expression of the system, in one place.
+
+The core builds key strings only; it never touches Zenoh. Layout:
+``orthosis/<device>/sensors/<modality>``, ``.../features``, ``.../learners``, ``.../intent``,
+``.../motor/command``, ``.../motor/state``, ``.../label``, ``.../model``, ``.../config``,
+``.../override``, ``.../events``; presence as liveliness tokens under ``orthosis/<device>/alive/``.
+"""
+
+from __future__ import annotations
+
+import re
+from enum import StrEnum
+
+from orthosis.errors import InvalidInputError
+
+ROOT = "orthosis"
+_DEVICE_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+class Modality(StrEnum):
+    EMG = "emg"
+    IMU = "imu"
+    PRESSURE = "pressure"
+    MOTOR = "motor"
+
+
+def check_device_id(device: str) -> str:
+    """Device ids are path-safe tokens: no '/', '*', '$' or '?' can reach a key expression."""
+    if not _DEVICE_ID.match(device):
+        raise InvalidInputError(
+            f"device id {device!r} is invalid: use 1-64 characters of A-Z a-z 0-9 _ -"
+        )
+    return device
+
+
+def device_root(device: str) -> str:
+    return f"{ROOT}/{check_device_id(device)}"
+
+
+def sensor(device: str, modality: Modality) -> str:
+    return f"{device_root(device)}/sensors/{modality.value}"
+
+
+def sensors(device: str) -> str:
+    return f"{device_root(device)}/sensors/*"
+
+
+def features(device: str) -> str:
+    return f"{device_root(device)}/features"
+
+
+def learners(device: str) -> str:
+    return f"{device_root(device)}/learners"
+
+
+def intent(device: str) -> str:
+    return f"{device_root(device)}/intent"
+
+
+def motor_command(device: str) -> str:
+    return f"{device_root(device)}/motor/command"
+
+
+def motor_state(device: str) -> str:
+    return f"{device_root(device)}/motor/state"
+
+
+def label(device: str) -> str:
+    return f"{device_root(device)}/label"
+
+
+def model(device: str) -> str:
+    return f"{device_root(device)}/model"
+
+
+def config(device: str) -> str:
+    return f"{device_root(device)}/config"
+
+
+def override(device: str) -> str:
+    return f"{device_root(device)}/override"
+
+
+def events(device: str) -> str:
+    return f"{device_root(device)}/events"
+
+
+def alive(device: str, service: str) -> str:
+    """Liveliness token of one service instance serving one device."""
+    return f"{device_root(device)}/alive/{service}"
+
+
+def everything(device: str) -> str:
+    return f"{device_root(device)}/**"
+
+
+ALL_DEVICES = f"{ROOT}/*"
+ALL_ALIVE = f"{ROOT}/*/alive/*"
+
+
+def device_of(key: str) -> str:
+    """The device id of a concrete key ``orthosis/<device>/...``."""
+    parts = key.split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        raise InvalidInputError(f"key {key!r} is not under {ROOT}/<device>/")
+    return check_device_id(parts[1])

@@ -1,0 +1,173 @@
+"""Typed message schemas, one per topic, JSON on the wire.
+
+Every message carries ``schema_version`` and the device id; timestamps are integer
+nanoseconds of *sensor* time (``*_time_ns``), sequence numbers count per source.
+Field names carry units. ``decode`` turns bytes into a validated message or raises
+``InvalidInputError`` naming what was wrong.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from orthosis.algorithm_config import OracleSettings, Thresholds
+from orthosis.errors import InvalidInputError
+from orthosis.intents import Intent, MotorCommand
+
+SCHEMA_VERSION: Literal[1] = 1
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+DeviceId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+NonNegativeInt = Annotated[int, Field(ge=0)]
+
+
+class Message(BaseModel):
+    """Base of every wire message: frozen, no unknown fields, no NaN or infinity."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    schema_version: Literal[1] = SCHEMA_VERSION
+    device: DeviceId
+
+
+class SensorMessage(Message):
+    seq: NonNegativeInt
+    sensor_time_ns: NonNegativeInt
+
+
+class EmgSample(SensorMessage):
+    """One 8-channel Myo frame: raw EMG (int8 range, ~200 Hz) or pre-processed envelope (~50 Hz)."""
+
+    kind: Literal["raw", "envelope"]
+    emg: Annotated[list[FiniteFloat], Field(min_length=8, max_length=8)]
+
+
+class JointAngleSample(SensorMessage):
+    joint_angle_rad: FiniteFloat
+
+
+class PressureSample(SensorMessage):
+    pressure_n: FiniteFloat
+
+
+class MotorPositionSample(SensorMessage):
+    motor_position_counts: FiniteFloat
+
+
+class LabelSample(SensorMessage):
+    """Ground-truth intent during calibration and in recordings."""
+
+    intent: Intent
+
+
+class FeatureVector(SensorMessage):
+    """Standardised feature vector of one 100 Hz tick (``seq`` is the tick index)."""
+
+    feature_names: list[str]
+    features: list[FiniteFloat]
+    model_version: NonNegativeInt
+
+    @field_validator("features")
+    @classmethod
+    def _not_empty(cls, value: list[float]) -> list[float]:
+        if not value:
+            raise ValueError("features is empty")
+        return value
+
+
+class LearnerOutputs(SensorMessage):
+    """Per-learner median-filtered probabilities Φ̂ⁱ_T and entropies Eⁱ_T of one tick."""
+
+    model_version: NonNegativeInt
+    config_version: NonNegativeInt
+    features: list[FiniteFloat]
+    filtered_probabilities: list[Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]]
+    entropies: list[FiniteFloat]
+
+
+class IntentMessage(SensorMessage):
+    """The ensemble's intent for one tick and what produced it."""
+
+    intent: Intent
+    ensemble_probabilities: Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
+    model_version: NonNegativeInt
+    config_version: NonNegativeInt
+    oracle_updates: NonNegativeInt = 0
+
+
+class MotorCommandMessage(SensorMessage):
+    command: MotorCommand
+    source: Literal["classifier", "override", "watchdog"]
+    model_version: NonNegativeInt | None = None
+
+
+class MotorState(SensorMessage):
+    position_counts: FiniteFloat
+    velocity_counts_per_s: FiniteFloat
+    command: MotorCommand
+    holding: bool
+    override_pressed: bool
+    wall_time_ns: NonNegativeInt
+
+
+class Override(Message):
+    """Emergency button: pressed → retract tendon (hand opens), released → extend."""
+
+    seq: NonNegativeInt
+    pressed: bool
+    wall_time_ns: NonNegativeInt
+
+
+class DeviceConfig(Message):
+    """Thresholds and oracle settings of one device; ``config_version`` only ever grows."""
+
+    config_version: NonNegativeInt
+    thresholds: Thresholds = Thresholds()
+    oracle: OracleSettings = OracleSettings()
+
+
+class ModelAnnouncement(Message):
+    """A new model version, carrying the whole model document (see ``model_file``)."""
+
+    model_version: NonNegativeInt
+    oracle_updates: NonNegativeInt
+    sensor_time_ns: NonNegativeInt
+    tick: NonNegativeInt
+    model: dict[str, Any]
+
+
+class Event(Message):
+    """Something an operator should know: a rejected message, a watchdog hold, an adaptation."""
+
+    service: str
+    kind: str
+    severity: Literal["info", "warning", "error"]
+    text: str
+    wall_time_ns: NonNegativeInt
+    sensor_time_ns: NonNegativeInt | None = None
+    details: dict[str, Any] = Field(default_factory=dict)
+
+
+M = TypeVar("M", bound=Message)
+
+
+def encode(message: Message) -> bytes:
+    return message.model_dump_json().encode()
+
+
+def decode(schema: type[M], payload: bytes | bytearray | memoryview | str) -> M:
+    """Validate a JSON payload against ``schema``; raise ``InvalidInputError`` naming the fault."""
+    try:
+        data = payload if isinstance(payload, str) else bytes(payload)
+        return schema.model_validate_json(data)
+    except ValidationError as error:
+        first = error.errors()[0]
+        where = ".".join(str(part) for part in first["loc"]) or "<message>"
+        value = first.get("input")
+        shown = repr(value) if not isinstance(value, (dict, list)) else type(value).__name__
+        raise InvalidInputError(
+            f"{schema.__name__}: field {where!r}: {first['msg']} (got {shown[:80]})"
+            + (f"; {error.error_count() - 1} more" if error.error_count() > 1 else "")
+        ) from None
