@@ -57,6 +57,9 @@ class AlgorithmConfig(BaseModel):
     oracle: OracleSettings = OracleSettings()
     adapt: bool = Field(True, description="run the oracle and update learners (DSSM)")
     median_window_s: float = Field(0.25, gt=0.0, le=10.0)
+    covariance_regularisation: float = Field(
+        1e-6, ge=0.0, le=1e-6, description="ridge added to each covariance before inversion"
+    )
     tick_rate_hz: float = Field(TICK_RATE_HZ, gt=0.0)
 
     @property

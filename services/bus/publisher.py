@@ -1,0 +1,113 @@
+"""Typed publishing of ``orthosis.messages`` with an explicit delivery class per topic.
+
+Why the classes are what they are (Zenoh's ``CongestionControl.DEFAULT`` is DROP, and with
+BLOCK a slow subscriber stalls the publisher):
+
+* The control path (sensors → features → intent → motor command) never uses BLOCK. Every
+  service on it publishes with DROP, so a slow subscriber — typically the recorder, which
+  subscribes to everything of a device with its own subscriber — loses samples at *its* end
+  instead of stalling the sensor or the motor bridge. Samples on these topics are periodic:
+  the next one supersedes a lost one, and the motor bridge's watchdog holds the motor if too
+  many are missing. (In lockstep replay at most one tick is in flight, so nothing is dropped.)
+* Rare, must-arrive messages (the emergency override, model announcements, config) use BLOCK:
+  losing one is worse than the publisher waiting, and they are too rare to back anything up.
+  Their publishers (a button, the control plane, the oracle) are not on the 100 Hz path.
+* Events are best effort at the lowest priority: they must never compete with control.
+"""
+
+from __future__ import annotations
+
+import logging
+from enum import Enum
+from typing import Generic, NamedTuple, TypeVar
+
+import zenoh
+
+from orthosis import keys
+from orthosis.messages import Event, Message, encode
+
+logger = logging.getLogger(__name__)
+
+M = TypeVar("M", bound=Message)
+
+_JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+class _QoS(NamedTuple):
+    congestion_control: zenoh.CongestionControl
+    priority: zenoh.Priority
+    express: bool
+
+
+class Delivery(Enum):
+    """How a topic's messages travel. Choose per topic; see the module docstring for why."""
+
+    #: intent, motor/command: lossy, highest priority, unbatched (latency first).
+    CONTROL_STREAM = _QoS(zenoh.CongestionControl.DROP, zenoh.Priority.REAL_TIME, True)
+    #: sensors/*, features, learners, label, motor/state: lossy, above default priority.
+    DATA_STREAM = _QoS(zenoh.CongestionControl.DROP, zenoh.Priority.DATA_HIGH, False)
+    #: override: lossless (the publisher waits), highest priority, unbatched.
+    COMMAND = _QoS(zenoh.CongestionControl.BLOCK, zenoh.Priority.REAL_TIME, True)
+    #: model, config: lossless (the publisher waits), interactive priority.
+    STATE = _QoS(zenoh.CongestionControl.BLOCK, zenoh.Priority.INTERACTIVE_HIGH, False)
+    #: events: lossy, lowest priority.
+    TELEMETRY = _QoS(zenoh.CongestionControl.DROP, zenoh.Priority.DATA_LOW, False)
+
+
+class TypedPublisher(Generic[M]):
+    """A declared Zenoh publisher on one key that only accepts messages of one schema.
+
+    Use from your own threads, never from inside a Zenoh callback.
+    """
+
+    def __init__(
+        self, session: zenoh.Session, key_expr: str, schema: type[M], delivery: Delivery
+    ) -> None:
+        self.key_expr = key_expr
+        self.schema = schema
+        self.delivery = delivery
+        qos = delivery.value
+        self._publisher = session.declare_publisher(
+            key_expr,
+            encoding=_JSON,
+            congestion_control=qos.congestion_control,
+            priority=qos.priority,
+            express=qos.express,
+        )
+
+    def put(self, message: M) -> None:
+        if not isinstance(message, self.schema):
+            raise TypeError(
+                f"{self.key_expr} publishes {self.schema.__name__}, got {type(message).__name__}"
+            )
+        self._publisher.put(encode(message))
+
+    def close(self) -> None:
+        self._publisher.undeclare()
+
+
+def publish(session: zenoh.Session, key_expr: str, message: Message, delivery: Delivery) -> None:
+    """One-off typed put (for occasional messages; declare a ``TypedPublisher`` for streams)."""
+    qos = delivery.value
+    session.put(
+        key_expr,
+        encode(message),
+        encoding=_JSON,
+        congestion_control=qos.congestion_control,
+        priority=qos.priority,
+        express=qos.express,
+    )
+
+
+class EventPublisher:
+    """Publishes ``Event``s on ``keys.events(event.device)``; usable as a ``RejectionReporter``
+    sink. Never raises: an event that cannot be sent (session closing) is only logged."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._session = session
+
+    def __call__(self, event: Event) -> None:
+        try:
+            publish(self._session, keys.events(event.device), event, Delivery.TELEMETRY)
+        except zenoh.ZError as error:
+            logger.warning("could not publish event %s (%s): %s", event.kind, event.text, error)

@@ -1,0 +1,161 @@
+"""``orthosis evaluate``: train the paper's methods on recordings and print Table II's numbers."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from orthosis.algorithm_config import Thresholds
+from orthosis.errors import OrthosisError
+from orthosis.evaluation import EvaluationRow, evaluate, load_recording, summarise
+from orthosis.methods import METHODS, parse_method
+from orthosis.model_file import Method
+
+DATA_ROOT = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+LAB_SESSION = DATA_ROOT / "roam-orthosis" / "2022_12_14"
+DEFAULT_TRAIN = LAB_SESSION / "jx_02_short.csv"
+DEFAULT_TESTS = [LAB_SESSION / f"jx_{name}.csv" for name in ("00", "01", "30", "60")]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--train", type=Path, help=f"labelled calibration recording (default {DEFAULT_TRAIN})"
+    )
+    parser.add_argument("--train-full", type=Path, help="complete-protocol recording for se-full")
+    parser.add_argument("--test", type=Path, nargs="+", help="test recordings")
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        type=parse_method_argument,
+        default=list(METHODS),
+        help=f"any of {', '.join(METHODS)}",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random ensembles")
+    parser.add_argument(
+        "--subsets",
+        type=parse_subsets,
+        help='fixed feature subsets, one group per learner: "0,1,2;3,5,7"',
+    )
+    parser.add_argument("--thresholds", type=parse_thresholds, help="L^R,L^O,L^C, e.g. 0.5,0.5,0.5")
+    parser.add_argument("--json", type=Path, dest="json_path", help="write results as JSON here")
+
+
+def parse_method_argument(text: str) -> Method:
+    try:
+        return parse_method(text)
+    except OrthosisError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def parse_subsets(text: str) -> list[list[int]]:
+    try:
+        groups = [[int(i) for i in group.split(",")] for group in text.split(";") if group.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--subsets {text!r}: expected '0,1,2;3,5,7'") from None
+    if not groups:
+        raise argparse.ArgumentTypeError("--subsets needs at least one group")
+    return groups
+
+
+def parse_thresholds(text: str) -> Thresholds:
+    parts = text.split(",")
+    try:
+        values = [float(part) for part in parts]
+        if len(values) != 3:
+            raise ValueError
+        return Thresholds(relax=values[0], open=values[1], close=values[2])
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--thresholds {text!r}: expected three numbers in 0..1, e.g. 0.5,0.5,0.5"
+        ) from None
+
+
+def format_table(rows: list[EvaluationRow]) -> str:
+    recordings = list(dict.fromkeys(row.recording for row in rows))
+    summaries = {s.method: s for s in summarise(rows)}
+    header = ["method", *recordings, "mean ± std", "p (dssm-partial >)", "updates"]
+    lines = [header]
+    for method in dict.fromkeys(row.method for row in rows):
+        cells = {row.recording: row for row in rows if row.method == method}
+        summary = summaries[method]
+        p = summary.p_value_vs_reference
+        lines.append(
+            [
+                method,
+                *(f"{cells[r].motor_command_accuracy:.3f}" for r in recordings),
+                f"{summary.mean:.3f} ± {summary.std:.3f}",
+                "—" if math.isnan(p) else f"{p:.3g}",
+                str(sum(cells[r].oracle_updates for r in recordings)),
+            ]
+        )
+    widths = [max(len(line[c]) for line in lines) for c in range(len(header))]
+    rendered = [
+        "  ".join(cell.ljust(w) for cell, w in zip(line, widths, strict=True)) for line in lines
+    ]
+    rendered.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(rendered)
+
+
+def run(args: argparse.Namespace) -> int:
+    train_path: Path = args.train or DEFAULT_TRAIN
+    test_paths: list[Path] = args.test or DEFAULT_TESTS
+    if args.train is None and not DEFAULT_TRAIN.exists():
+        print(
+            f"orthosis evaluate: no --train given and the lab data is not at {DATA_ROOT}",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        train_recording = load_recording(train_path)
+        full = load_recording(args.train_full) if args.train_full else None
+        tests = [load_recording(path) for path in test_paths]
+        rows = evaluate(
+            train_recording=train_recording,
+            tests=tests,
+            methods=args.methods,
+            full_recording=full,
+            seed=args.seed,
+            subsets=args.subsets,
+            thresholds=args.thresholds,
+        )
+    except OrthosisError as error:
+        print(f"orthosis evaluate: {error}", file=sys.stderr)
+        return 1
+    if "se-full" in args.methods and full is None:
+        print("note: se-full skipped (it needs --train-full, a complete-protocol recording)")
+    print(f"motor-command accuracy, trained on {train_recording.name} (seed {args.seed})\n")
+    print(format_table(rows))
+    if args.json_path is not None:
+        document = {
+            "train": train_recording.name,
+            "train_full": full.name if full else None,
+            "seed": args.seed,
+            "results": [
+                {
+                    "method": row.method,
+                    "recording": row.recording,
+                    "motor_command_accuracy": row.motor_command_accuracy,
+                    "oracle_updates": row.oracle_updates,
+                    "ticks": row.ticks,
+                }
+                for row in rows
+            ],
+            "summary": [
+                {
+                    "method": s.method,
+                    "mean": s.mean,
+                    "std": s.std,
+                    "p_value_vs_dssm_partial": None
+                    if math.isnan(s.p_value_vs_reference)
+                    else s.p_value_vs_reference,
+                }
+                for s in summarise(rows)
+            ],
+        }
+        temporary = args.json_path.with_suffix(args.json_path.suffix + ".tmp")
+        temporary.write_text(json.dumps(document, indent=2))
+        temporary.replace(args.json_path)
+    return 0

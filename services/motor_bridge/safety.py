@@ -1,0 +1,302 @@
+"""The motor bridge's safety logic for one device: pure, clock passed in, unit-tested alone.
+
+What moves the motor, highest precedence first:
+
+1. **Motion-limit fault** — a reading outside the position limits or faster than the speed
+   limit holds the motor until readings are back within limits. A runaway or a broken encoder
+   is not something any command can be trusted to fix, so not even the override drives then.
+2. **Override pressed** — retract the tendon (the hand opens), whatever the classifier says,
+   and whether or not intents arrive.
+3. **Override released** — extend the tendon (the hand can close), as the paper's button does,
+   until the next fresh intent; then control returns to the classifier, starting from
+   "extend" (so a relax intent keeps the hand where the release put it).
+4. **Watchdog** — hold the motor in place when no fresh intent arrived for
+   ``watchdog_timeout_s`` of wall time, or when the feature stream's sensor time ran more than
+   that ahead of the last intent (intents stopped, by sensor time, at any replay speed). Also
+   held from start until the first fresh intent. The next fresh intent releases the hold.
+5. **Classifier** — the paper's rule ``next_motor_command(intent, previous)``.
+
+An intent is *fresh* unless it is rejected, which it is (and it never moves the motor) when
+its model version is not accepted, when it waited longer than the timeout between arrival and
+processing (stale by wall time), or when its sensor time is more than the timeout behind the
+latest feature tick (stale by sensor time).
+
+Accepted model versions are the two most recently known: the ``--model-version`` start value
+and the versions announced on ``keys.model(device)``. The previous one stays accepted because
+the inference service adopts an update between ticks, so intents of the old model may still
+arrive just after the announcement; an intent of any older or never-announced version comes
+from a service out of step with the system and is rejected.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from orthosis.intents import INITIAL_MOTOR_COMMAND, MotorCommand, next_motor_command
+from orthosis.messages import IntentMessage, Override
+from orthosis_services.motor_bridge.motor_driver import MotorReading
+
+Source = Literal["classifier", "override", "watchdog"]
+Severity = Literal["info", "warning", "error"]
+_OverrideState = Literal["none", "pressed", "released"]
+
+
+@dataclass(frozen=True)
+class SafetySettings:
+    watchdog_timeout_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not self.watchdog_timeout_s > 0:
+            raise ValueError(f"watchdog_timeout_s must be positive, got {self.watchdog_timeout_s}")
+
+    @property
+    def watchdog_timeout_ns(self) -> int:
+        return round(self.watchdog_timeout_s * 1e9)
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """Limits the bridge checks every reading against (wider than the motor's own range, so a
+    healthy motor never trips them)."""
+
+    min_position_counts: float = -200.0
+    max_position_counts: float = 5_600.0
+    max_speed_counts_per_s: float = 6_000.0
+
+    def violation(self, reading: MotorReading) -> str | None:
+        position, speed = reading.position_counts, abs(reading.velocity_counts_per_s)
+        if not self.min_position_counts <= position <= self.max_position_counts:
+            return (
+                f"position {position:.0f} counts is outside "
+                f"[{self.min_position_counts:.0f}, {self.max_position_counts:.0f}]"
+            )
+        if speed > self.max_speed_counts_per_s:
+            return f"speed {speed:.0f} counts/s exceeds {self.max_speed_counts_per_s:.0f}"
+        return None
+
+
+@dataclass(frozen=True)
+class Behaviour:
+    """What the motor does: drive toward ``command``'s end position, or hold in place.
+
+    When holding, ``command`` is the classifier's last command (the one it resumes from)."""
+
+    command: MotorCommand
+    source: Source
+    hold: bool
+
+
+@dataclass(frozen=True)
+class CommandDecision:
+    """A motor command to apply and publish. ``seq``, ``sensor_time_ns`` and ``model_version``
+    are those of the intent that caused it, or of the last accepted intent (0 / None before
+    any) when the watchdog, the override or a fault acted."""
+
+    behaviour: Behaviour
+    seq: int
+    sensor_time_ns: int
+    model_version: int | None
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    kind: str
+    severity: Severity
+    text: str
+    details: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Rejection:
+    reason: str
+    text: str
+
+
+@dataclass(frozen=True)
+class Outcome:
+    decision: CommandDecision | None = None
+    events: tuple[SafetyEvent, ...] = ()
+    rejection: Rejection | None = None
+
+
+class MotorSafety:
+    """Safety state of one device. Feed it inputs; apply and publish what it returns."""
+
+    def __init__(
+        self,
+        settings: SafetySettings | None = None,
+        limits: MotionLimits | None = None,
+        *,
+        model_version: int | None = None,
+    ) -> None:
+        self.settings = settings if settings is not None else SafetySettings()
+        self.limits = limits if limits is not None else MotionLimits()
+        self._current_model = model_version
+        self._previous_model: int | None = None
+        self._classifier_command = INITIAL_MOTOR_COMMAND
+        self._fresh = False  # a fresh intent arrived and the watchdog has not expired since
+        self._override: _OverrideState = "none"
+        self._fault: str | None = None
+        self._last_seq = 0
+        self._last_sensor_time_ns: int | None = None
+        self._last_received_ns: int | None = None
+        self._last_model_version: int | None = None
+        self._latest_feature_time_ns: int | None = None
+        self._behaviour = self._effective()
+
+    @property
+    def behaviour(self) -> Behaviour:
+        return self._behaviour
+
+    @property
+    def override_pressed(self) -> bool:
+        return self._override == "pressed"
+
+    @property
+    def accepted_model_versions(self) -> frozenset[int]:
+        return frozenset(v for v in (self._current_model, self._previous_model) if v is not None)
+
+    @property
+    def sensor_time_ns(self) -> int:
+        """The newest sensor time this device's inputs have shown (0 before any)."""
+        times = [t for t in (self._latest_feature_time_ns, self._last_sensor_time_ns) if t]
+        return max(times, default=0)
+
+    def intent(self, message: IntentMessage, *, received_ns: int, now_ns: int) -> Outcome:
+        """One intent; always a decision unless rejected."""
+        rejection = self._check_intent(message, received_ns, now_ns)
+        if rejection is not None:
+            return Outcome(rejection=rejection)
+        was_holding = self._behaviour.hold
+        self._last_seq, self._last_sensor_time_ns = message.seq, message.sensor_time_ns
+        self._last_received_ns, self._last_model_version = received_ns, message.model_version
+        self._classifier_command = next_motor_command(message.intent, self._classifier_command)
+        self._fresh = True
+        events: list[SafetyEvent] = []
+        if self._override == "released":
+            self._override = "none"
+            events.append(SafetyEvent("override_cleared", "info", "classifier control resumed"))
+        behaviour = self._effective()
+        if was_holding and not behaviour.hold:
+            events.append(SafetyEvent("watchdog_release", "info", "fresh intent: motor released"))
+        self._behaviour = behaviour
+        return Outcome(self._decision(), tuple(events))
+
+    def features(self, sensor_time_ns: int) -> Outcome:
+        """A feature tick: the device's sensor clock, for the sensor-time watchdog."""
+        self._latest_feature_time_ns = sensor_time_ns
+        last = self._last_sensor_time_ns
+        timeout = self.settings.watchdog_timeout_ns
+        if self._fresh and last is not None and sensor_time_ns - last > timeout:
+            lag_ms = (sensor_time_ns - last) / 1e6
+            return self._expire(f"no intent for {lag_ms:.0f} ms of sensor time", "sensor_time")
+        return Outcome()
+
+    def tick(self, now_ns: int) -> Outcome:
+        """The wall-time watchdog; call it every loop with the monotonic clock."""
+        last = self._last_received_ns
+        timeout = self.settings.watchdog_timeout_ns
+        if self._fresh and last is not None and now_ns - last > timeout:
+            return self._expire(f"no intent for {(now_ns - last) / 1e6:.0f} ms", "wall_time")
+        return Outcome()
+
+    def override(self, message: Override) -> Outcome:
+        if message.pressed and self._override != "pressed":
+            self._override = "pressed"
+            event = SafetyEvent("override_pressed", "warning", "override: retracting tendon")
+        elif not message.pressed and self._override == "pressed":
+            self._override = "released"
+            self._classifier_command = MotorCommand.EXTEND_TENDON
+            event = SafetyEvent(
+                "override_released",
+                "info",
+                "override released: extending tendon until the next fresh intent",
+            )
+        else:
+            return Outcome()  # a repeat of the current state changes nothing
+        return self._apply((event,))
+
+    def model(self, model_version: int) -> Outcome:
+        if model_version == self._current_model:
+            return Outcome()
+        self._previous_model, self._current_model = self._current_model, model_version
+        accepted = sorted(self.accepted_model_versions)
+        return Outcome(
+            events=(
+                SafetyEvent(
+                    "model_accepted",
+                    "info",
+                    f"model version {model_version} accepted (accepting {accepted})",
+                    {"model_version": model_version, "accepted_model_versions": accepted},
+                ),
+            )
+        )
+
+    def reading(self, reading: MotorReading) -> Outcome:
+        """A motor reading, checked against the motion limits."""
+        violation = self.limits.violation(reading)
+        if violation is not None and self._fault is None:
+            self._fault = violation
+            return self._apply((SafetyEvent("motion_limit", "error", f"holding: {violation}"),))
+        if violation is None and self._fault is not None:
+            self._fault = None
+            return self._apply((SafetyEvent("motion_limit_cleared", "info", "back within limits"),))
+        return Outcome()
+
+    def _check_intent(
+        self, message: IntentMessage, received_ns: int, now_ns: int
+    ) -> Rejection | None:
+        timeout = self.settings.watchdog_timeout_ns
+        accepted = self.accepted_model_versions
+        if message.model_version not in accepted:
+            return Rejection(
+                "unknown_model_version",
+                f"model_version {message.model_version} is not accepted "
+                f"(accepting {sorted(accepted) or 'none yet'})",
+            )
+        if now_ns - received_ns > timeout:
+            return Rejection(
+                "stale_intent",
+                f"seq {message.seq} waited {(now_ns - received_ns) / 1e6:.0f} ms before processing",
+            )
+        latest = self._latest_feature_time_ns
+        if latest is not None and latest - message.sensor_time_ns > timeout:
+            return Rejection(
+                "stale_intent",
+                f"seq {message.seq} is {(latest - message.sensor_time_ns) / 1e6:.0f} ms of "
+                "sensor time behind the feature stream",
+            )
+        return None
+
+    def _expire(self, text: str, clock: str) -> Outcome:
+        self._fresh = False
+        if self._effective() == self._behaviour:
+            return Outcome()  # masked by the override: nothing changes for the motor
+        return self._apply((SafetyEvent("watchdog_hold", "warning", f"holding: {text}", {"clock": clock}),))
+
+    def _apply(self, events: tuple[SafetyEvent, ...]) -> Outcome:
+        behaviour = self._effective()
+        changed = behaviour != self._behaviour
+        self._behaviour = behaviour
+        return Outcome(self._decision() if changed else None, events)
+
+    def _effective(self) -> Behaviour:
+        if self._fault is not None:
+            return Behaviour(self._classifier_command, "watchdog", hold=True)
+        if self._override == "pressed":
+            return Behaviour(MotorCommand.RETRACT_TENDON, "override", hold=False)
+        if self._override == "released":
+            return Behaviour(MotorCommand.EXTEND_TENDON, "override", hold=False)
+        if not self._fresh:
+            return Behaviour(self._classifier_command, "watchdog", hold=True)
+        return Behaviour(self._classifier_command, "classifier", hold=False)
+
+    def _decision(self) -> CommandDecision:
+        return CommandDecision(
+            self._behaviour,
+            self._last_seq,
+            self._last_sensor_time_ns or 0,
+            self._last_model_version,
+        )

@@ -1,0 +1,122 @@
+"""Offline evaluation of methods on recordings: train, run the batch engine, score, compare."""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from orthosis.algorithm_config import Thresholds
+from orthosis.batch import StreamResult, run_stream
+from orthosis.datasets.roam_csv import load_roam_csv
+from orthosis.errors import InvalidInputError
+from orthosis.methods import METHODS, train
+from orthosis.metrics import motor_command_accuracy, rank_sum_greater
+from orthosis.model_file import Method, Model
+from orthosis.recording import Recording
+
+REFERENCE_METHOD: Method = "dssm-partial"
+
+
+@dataclass(frozen=True)
+class EvaluationRow:
+    method: Method
+    recording: str
+    motor_command_accuracy: float
+    oracle_updates: int
+    ticks: int
+
+
+def load_recording(path: Path) -> Recording:
+    """Read a recording by its file type (the lab's CSV log format for now)."""
+    if path.suffix.lower() == ".csv":
+        return load_roam_csv(path)
+    raise InvalidInputError(f"{path}: unsupported recording type {path.suffix!r} (expected .csv)")
+
+
+def align_to_model(model: Model, recording: Recording) -> Recording:
+    """Select the model's features from a recording; name any that the recording lacks."""
+    missing = [name for name in model.feature_names if name not in recording.feature_names]
+    if missing:
+        raise InvalidInputError(
+            f"recording {recording.name!r} lacks features {missing} that the model needs "
+            f"(it has {list(recording.feature_names)})"
+        )
+    columns = [recording.feature_names.index(name) for name in model.feature_names]
+    return Recording(
+        name=recording.name,
+        tick_time_ns=recording.tick_time_ns,
+        features=recording.features[:, columns],
+        feature_names=model.feature_names,
+        labels=recording.labels,
+    )
+
+
+def run_model(
+    model: Model, recording: Recording, thresholds: Thresholds | None = None
+) -> StreamResult:
+    aligned = align_to_model(model, recording)
+    config = model.document.algorithm
+    if thresholds is not None:
+        config = config.model_copy(update={"thresholds": thresholds})
+    return run_stream(model.ensemble, config, model.standardiser.transform(aligned.features))
+
+
+def evaluate(
+    *,
+    train_recording: Recording,
+    tests: Sequence[Recording],
+    methods: Sequence[Method] = METHODS,
+    full_recording: Recording | None = None,
+    seed: int = 0,
+    subsets: Sequence[Sequence[int]] | None = None,
+    thresholds: Thresholds | None = None,
+) -> list[EvaluationRow]:
+    """Every method on every test recording. se-full needs ``full_recording``; without it it
+    is left out (the caller reports that)."""
+    rows = []
+    for method in methods:
+        source = full_recording if method == "se-full" else train_recording
+        if source is None:
+            continue
+        model = train(method, source, seed=seed, subsets=subsets)
+        for test in tests:
+            if test.labels is None:
+                raise InvalidInputError(f"test recording {test.name!r} has no labels")
+            result = run_model(model, test, thresholds)
+            rows.append(
+                EvaluationRow(
+                    method=method,
+                    recording=test.name,
+                    motor_command_accuracy=motor_command_accuracy(result.commands, test.labels),
+                    oracle_updates=result.oracle_updates,
+                    ticks=test.n_ticks,
+                )
+            )
+    return rows
+
+
+@dataclass(frozen=True)
+class MethodSummary:
+    method: Method
+    mean: float
+    std: float
+    p_value_vs_reference: float  # NaN for the reference itself or when undefined
+
+
+def summarise(rows: Sequence[EvaluationRow]) -> list[MethodSummary]:
+    """Mean ± sample std per method, and the one-sided rank-sum p of dssm-partial > method."""
+    by_method: dict[Method, list[float]] = {}
+    for row in rows:
+        by_method.setdefault(row.method, []).append(row.motor_command_accuracy)
+    reference = by_method.get(REFERENCE_METHOD, [])
+    summaries = []
+    for method, values in by_method.items():
+        std = statistics.stdev(values) if len(values) > 1 else 0.0
+        p = math.nan if method == REFERENCE_METHOD else rank_sum_greater(reference, values)
+        summaries.append(MethodSummary(method, float(np.mean(values)), std, p))
+    return summaries

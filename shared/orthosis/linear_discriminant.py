@@ -1,0 +1,133 @@
+"""Linear discriminant analysis with the paper's exact incremental update (Sec. V-B).
+
+State is the class means, class counts and the maximum-likelihood pooled covariance; priors
+are the class proportions n_k / N. ``update`` is the running (Welford) form of a batch refit,
+so a stream of updates equals ``fit`` on all the samples (up to rounding).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orthosis.errors import InvalidInputError
+from orthosis.intents import N_CLASSES
+
+Array = NDArray[np.float64]
+
+# Design: "a covariance is regularised by at most 1e-6·I on standardised features".
+DEFAULT_REGULARISATION = 1e-6
+
+
+@dataclass(frozen=True)
+class LinearDiscriminant:
+    """Learned state of one LDA learner.
+
+    ``means`` (3, d); ``class_counts`` (3,) int64; ``covariance`` (d, d), pooled within-class
+    scatter divided by N (the maximum-likelihood estimate).
+    """
+
+    means: Array
+    class_counts: NDArray[np.int64]
+    covariance: Array
+
+    @property
+    def n_features(self) -> int:
+        return int(self.means.shape[1])
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.class_counts.sum())
+
+
+@dataclass(frozen=True)
+class DiscriminantCoefficients:
+    """Linear scores s = x·weights + intercepts: ``weights`` (d, 3), ``intercepts`` (3,)."""
+
+    weights: Array
+    intercepts: Array
+
+
+def fit(features: Array, labels: NDArray[np.integer]) -> LinearDiscriminant:
+    """Batch fit on ``features`` (n, d) with integer ``labels`` (n,) in 0..2."""
+    features = np.asarray(features, dtype=np.float64)
+    labels = np.asarray(labels)
+    if features.ndim != 2 or labels.shape != (features.shape[0],):
+        raise InvalidInputError(
+            f"fit needs features (n, d) and labels (n,), got {features.shape} and {labels.shape}"
+        )
+    if features.shape[0] == 0:
+        raise InvalidInputError("fit needs at least one sample")
+    if labels.min() < 0 or labels.max() >= N_CLASSES:
+        raise InvalidInputError(f"labels must be in 0..{N_CLASSES - 1}, got {np.unique(labels)}")
+    counts = np.bincount(labels, minlength=N_CLASSES).astype(np.int64)
+    means = np.zeros((N_CLASSES, features.shape[1]))
+    for k in range(N_CLASSES):
+        if counts[k]:
+            means[k] = features[labels == k].mean(axis=0)
+    centred = features - means[labels]
+    covariance = centred.T @ centred / features.shape[0]
+    return LinearDiscriminant(means=means, class_counts=counts, covariance=covariance)
+
+
+def update(
+    learner: LinearDiscriminant, samples: Array, labels: NDArray[np.integer]
+) -> LinearDiscriminant:
+    """Apply the paper's update once per sample, in order; returns a new learner.
+
+    μ̃ₖ = (nₖ μₖ + z)/(nₖ+1);  Σ̃ = N/(N+1) Σ + 1/(N+1) · nₖ/(nₖ+1) (z−μₖ)(z−μₖ)ᵀ.
+    """
+    means = learner.means.copy()
+    counts = learner.class_counts.copy()
+    covariance = learner.covariance.copy()
+    total = int(counts.sum())
+    for z, k in zip(np.asarray(samples, dtype=np.float64), np.asarray(labels), strict=True):
+        n_k = int(counts[k])
+        deviation = z - means[k]
+        covariance = (total / (total + 1)) * covariance + (
+            (1.0 / (total + 1)) * (n_k / (n_k + 1))
+        ) * np.outer(deviation, deviation)
+        means[k] = (n_k * means[k] + z) / (n_k + 1)
+        counts[k] = n_k + 1
+        total += 1
+    return LinearDiscriminant(means=means, class_counts=counts, covariance=covariance)
+
+
+def coefficients(
+    learner: LinearDiscriminant, regularisation: float = DEFAULT_REGULARISATION
+) -> DiscriminantCoefficients:
+    """Scores of Gaussian LDA with shared covariance and priors nₖ/N.
+
+    sₖ(x) = xᵀΣ⁻¹μₖ − ½ μₖᵀΣ⁻¹μₖ + log(nₖ/N). A class never seen gets score −∞
+    (probability exactly 0) rather than a made-up mean.
+    """
+    d = learner.n_features
+    regularised = learner.covariance + regularisation * np.eye(d)
+    weights = np.asarray(np.linalg.solve(regularised, learner.means.T), dtype=np.float64)
+    quadratic = np.einsum("kd,dk->k", learner.means, weights)
+    counts = learner.class_counts.astype(np.float64)
+    log_prior = np.full(N_CLASSES, -np.inf)
+    seen = counts > 0
+    log_prior[seen] = np.log(counts[seen] / counts.sum())
+    intercepts = -0.5 * quadratic + log_prior
+    weights[:, ~seen] = 0.0
+    return DiscriminantCoefficients(weights=weights, intercepts=intercepts)
+
+
+def class_probabilities(coef: DiscriminantCoefficients, features: Array) -> Array:
+    """Posterior class probabilities, ``features`` (d, m) → (3, m), time along the last axis.
+
+    The sums run feature by feature in a fixed order, with element-wise numpy operations
+    only, so a chunk of m samples and m single-sample calls give bit-identical results
+    (a BLAS matrix product would not promise that).
+    """
+    m = features.shape[1]
+    scores = np.repeat(coef.intercepts[:, None], m, axis=1)
+    for j in range(features.shape[0]):
+        scores += coef.weights[j][:, None] * features[j]
+    scores -= np.maximum(np.maximum(scores[0], scores[1]), scores[2])
+    np.exp(scores, out=scores)
+    scores /= scores[0] + scores[1] + scores[2]
+    return scores

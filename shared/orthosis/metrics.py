@@ -1,0 +1,36 @@
+"""Motor-command accuracy (paper, Sec. VII) and the one-sided rank-sum test of Table II."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import stats
+
+from orthosis.intents import motor_commands
+
+
+def motor_command_accuracy(
+    predicted_commands: NDArray[np.integer], true_intents: NDArray[np.integer]
+) -> float:
+    """Share of ticks where the predicted command equals the command the true intents give."""
+    truth = motor_commands(true_intents)
+    if truth.shape != np.shape(predicted_commands) or truth.size == 0:
+        raise ValueError(
+            f"need equal, non-empty streams, got {np.shape(predicted_commands)} and {truth.shape}"
+        )
+    return float(np.mean(np.asarray(predicted_commands) == truth))
+
+
+def rank_sum_greater(ours: Sequence[float], theirs: Sequence[float]) -> float:
+    """One-sided Wilcoxon rank-sum (Mann-Whitney U) p-value for 'ours tends to be greater'.
+
+    scipy's exact distribution is used for small samples without ties, the normal
+    approximation otherwise; NaN when either side is empty or all values are equal.
+    """
+    if not ours or not theirs:
+        return float("nan")
+    if len(set(ours) | set(theirs)) == 1:
+        return float("nan")
+    return float(stats.mannwhitneyu(ours, theirs, alternative="greater").pvalue)

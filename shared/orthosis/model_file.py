@@ -1,0 +1,205 @@
+"""The model document: a versioned JSON format holding everything a service needs to run a
+trained method (standardisation, subsets, every learner's means, covariance and counts,
+method and settings). Validated on load; no pickles."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from orthosis.algorithm_config import AlgorithmConfig
+from orthosis.ensemble import Ensemble
+from orthosis.errors import ModelFormatError
+from orthosis.intents import N_CLASSES
+from orthosis.linear_discriminant import LinearDiscriminant
+from orthosis.recording import ALL_FEATURE_NAMES
+from orthosis.standardisation import Standardiser
+
+MODEL_FORMAT: Literal["orthosis-model"] = "orthosis-model"
+MODEL_FORMAT_VERSION: Literal[1] = 1
+
+Method = Literal["se-full", "se-partial", "sm-partial", "dssm-partial"]
+
+
+class LearnerDocument(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    features: list[int] = Field(min_length=1)
+    means: list[list[float]]
+    class_counts: list[int]
+    covariance: list[list[float]]
+
+    @model_validator(mode="after")
+    def _shapes(self) -> LearnerDocument:
+        d = len(self.features)
+        if len(self.means) != N_CLASSES or any(len(row) != d for row in self.means):
+            raise ValueError(f"means must be {N_CLASSES} x {d}")
+        if len(self.class_counts) != N_CLASSES or min(self.class_counts) < 0:
+            raise ValueError(f"class_counts must be {N_CLASSES} non-negative counts")
+        if sum(self.class_counts) == 0:
+            raise ValueError("class_counts are all zero: the learner was never trained")
+        if len(self.covariance) != d or any(len(row) != d for row in self.covariance):
+            raise ValueError(f"covariance must be {d} x {d}")
+        return self
+
+
+class StandardiserDocument(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    mean: list[float]
+    scale: list[float]
+
+
+class ModelDocument(BaseModel):
+    """What ``orthosis train -o model.json`` writes and every service loads."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    format: Literal["orthosis-model"] = MODEL_FORMAT
+    format_version: Literal[1] = MODEL_FORMAT_VERSION
+    method: Method
+    model_version: int = Field(0, ge=0)
+    oracle_updates: int = Field(0, ge=0)
+    feature_names: list[str] = Field(min_length=1)
+    standardiser: StandardiserDocument
+    learners: list[LearnerDocument] = Field(min_length=1)
+    algorithm: AlgorithmConfig = AlgorithmConfig()
+    training: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ModelDocument:
+        d = len(self.feature_names)
+        unknown = [name for name in self.feature_names if name not in ALL_FEATURE_NAMES]
+        if unknown:
+            raise ValueError(f"unknown feature names {unknown}")
+        if len(self.standardiser.mean) != d or len(self.standardiser.scale) != d:
+            raise ValueError(f"standardiser must have {d} means and scales")
+        for index, learner in enumerate(self.learners):
+            if min(learner.features) < 0 or max(learner.features) >= d:
+                raise ValueError(f"learner {index} uses features outside 0..{d - 1}")
+        return self
+
+
+def ensemble_to_documents(ensemble: Ensemble) -> list[LearnerDocument]:
+    return [
+        LearnerDocument(
+            features=list(subset),
+            means=learner.means.tolist(),
+            class_counts=learner.class_counts.tolist(),
+            covariance=learner.covariance.tolist(),
+        )
+        for subset, learner in zip(ensemble.subsets, ensemble.learners, strict=True)
+    ]
+
+
+def ensemble_from_documents(documents: list[LearnerDocument]) -> Ensemble:
+    return Ensemble(
+        subsets=tuple(tuple(doc.features) for doc in documents),
+        learners=tuple(
+            LinearDiscriminant(
+                means=np.array(doc.means, dtype=np.float64),
+                class_counts=np.array(doc.class_counts, dtype=np.int64),
+                covariance=np.array(doc.covariance, dtype=np.float64),
+            )
+            for doc in documents
+        ),
+    )
+
+
+class Model:
+    """A loaded model: the document plus its arrays, ready for the engines."""
+
+    def __init__(self, document: ModelDocument) -> None:
+        self.document = document
+        self.ensemble = ensemble_from_documents(document.learners)
+        self.standardiser = Standardiser(
+            mean=np.array(document.standardiser.mean, dtype=np.float64),
+            scale=np.array(document.standardiser.scale, dtype=np.float64),
+        )
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        return tuple(self.document.feature_names)
+
+    @property
+    def version(self) -> int:
+        return self.document.model_version
+
+    def with_ensemble(self, ensemble: Ensemble, *, oracle_updates: int) -> Model:
+        """The next model version after an oracle update."""
+        return Model(
+            self.document.model_copy(
+                update={
+                    "learners": ensemble_to_documents(ensemble),
+                    "model_version": self.document.model_version + 1,
+                    "oracle_updates": oracle_updates,
+                }
+            )
+        )
+
+    def to_json(self) -> str:
+        return self.document.model_dump_json(indent=1)
+
+
+def build_model(
+    *,
+    method: Method,
+    feature_names: tuple[str, ...],
+    standardiser: Standardiser,
+    ensemble: Ensemble,
+    algorithm: AlgorithmConfig,
+    training: dict[str, Any],
+) -> Model:
+    return Model(
+        ModelDocument(
+            method=method,
+            feature_names=list(feature_names),
+            standardiser=StandardiserDocument(
+                mean=standardiser.mean.tolist(), scale=standardiser.scale.tolist()
+            ),
+            learners=ensemble_to_documents(ensemble),
+            algorithm=algorithm,
+            training=training,
+        )
+    )
+
+
+def model_from_dict(data: dict[str, Any]) -> Model:
+    """Validate a parsed JSON model document; raise ``ModelFormatError`` naming the fault."""
+    if data.get("format") != MODEL_FORMAT:
+        raise ModelFormatError(f"not an orthosis model (format {data.get('format')!r})")
+    if data.get("format_version") != MODEL_FORMAT_VERSION:
+        raise ModelFormatError(
+            f"model format version {data.get('format_version')!r} is not supported "
+            f"(this software reads version {MODEL_FORMAT_VERSION})"
+        )
+    try:
+        return Model(ModelDocument.model_validate(data))
+    except ValidationError as error:
+        first = error.errors()[0]
+        where = ".".join(str(part) for part in first["loc"]) or "<document>"
+        raise ModelFormatError(f"model field {where!r}: {first['msg']}") from None
+
+
+def load_model(path: Path) -> Model:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise ModelFormatError(f"{path}: cannot read a JSON model: {error}") from None
+    if not isinstance(data, dict):
+        raise ModelFormatError(f"{path}: a model is a JSON object")
+    try:
+        return model_from_dict(data)
+    except ModelFormatError as error:
+        raise ModelFormatError(f"{path}: {error}") from None
+
+
+def save_model(model: Model, path: Path) -> None:
+    """Write atomically: a crash never leaves half a model behind."""
+    temporary = path.with_suffix(path.suffix + ".tmp")
+    temporary.write_text(model.to_json())
+    temporary.replace(path)

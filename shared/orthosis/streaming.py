@@ -1,0 +1,250 @@
+"""The per-sample streaming engine: one ``step`` per device per 100 Hz tick, with explicit,
+serialisable state. The live services run it; ``batch`` is its vectorised twin.
+
+``InferenceState`` is what the inference service holds (median-filter history, previous
+intent and command); ``OracleState`` is what the oracle / updater holds (per-learner buffers).
+``DeviceStream`` composes both exactly as the paper runs them in one loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orthosis.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.ensemble import (
+    NO_LABEL,
+    Ensemble,
+    combine,
+    entropy,
+    learner_probabilities,
+    oracle_labels,
+    threshold_intents,
+)
+from orthosis.errors import InvalidInputError
+from orthosis.intents import (
+    INITIAL_INTENT,
+    INITIAL_MOTOR_COMMAND,
+    N_CLASSES,
+    Intent,
+    MotorCommand,
+    next_motor_command,
+)
+from orthosis.linear_discriminant import DiscriminantCoefficients, update
+from orthosis.model_file import LearnerDocument, ensemble_from_documents, ensemble_to_documents
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    """Everything one tick produces. ``filtered`` (η, 3), ``entropies`` (η,), ``ensemble`` (3,)."""
+
+    tick: int
+    filtered: Array
+    entropies: Array
+    ensemble: Array
+    intent: Intent
+    command: MotorCommand
+
+
+class InferenceState:
+    """Median-filter history and hold-previous state of one device's ensemble."""
+
+    def __init__(self, ensemble: Ensemble, config: AlgorithmConfig) -> None:
+        self.window = config.median_window_samples
+        self.history = np.zeros((ensemble.size, N_CLASSES, self.window))
+        self.filled = 0
+        self.position = 0
+        self.tick = 0
+        self.intent = INITIAL_INTENT
+        self.command = INITIAL_MOTOR_COMMAND
+        self.ensemble = ensemble
+        self._coefficients = ensemble.coefficients(config.covariance_regularisation)
+        self._regularisation = config.covariance_regularisation
+
+    def adopt(self, ensemble: Ensemble) -> None:
+        """Swap in an updated ensemble between ticks; the raw history stays, as in the paper."""
+        if ensemble.subsets != self.ensemble.subsets:
+            raise InvalidInputError(
+                "an updated model must keep the ensemble's feature subsets; "
+                f"got {ensemble.subsets}, running {self.ensemble.subsets}"
+            )
+        self.ensemble = ensemble
+        self._coefficients = ensemble.coefficients(self._regularisation)
+
+    @property
+    def coefficients(self) -> tuple[DiscriminantCoefficients, ...]:
+        return self._coefficients
+
+    def step(self, features: Array, config: AlgorithmConfig) -> TickOutput:
+        """One tick on the standardised feature vector ``features`` (d,)."""
+        raw = learner_probabilities(self._coefficients, self.ensemble.subsets, features[:, None])
+        self.history[:, :, self.position] = raw[:, :, 0]
+        self.position = (self.position + 1) % self.window
+        self.filled = min(self.filled + 1, self.window)
+        filtered = np.median(self.history[:, :, : self.filled], axis=2)[:, :, None]
+        entropies = entropy(filtered)
+        ensemble = combine(filtered, entropies, config.oracle.correction_entropy)
+        intent = Intent(
+            int(threshold_intents(ensemble, config.thresholds.as_tuple(), self.intent)[0])
+        )
+        self.intent = intent
+        self.command = next_motor_command(intent, self.command)
+        output = TickOutput(
+            tick=self.tick,
+            filtered=filtered[:, :, 0],
+            entropies=entropies[:, 0],
+            ensemble=ensemble[:, 0],
+            intent=intent,
+            command=self.command,
+        )
+        self.tick += 1
+        return output
+
+    def to_dict(self) -> dict[str, Any]:
+        # The ring is stored in its own order with the write position, so a restore continues
+        # bit-identically (the median ignores order, but the next overwrite does not).
+        return {
+            "window": self.window,
+            "history": self.history.tolist(),
+            "filled": self.filled,
+            "position": self.position,
+            "tick": self.tick,
+            "intent": int(self.intent),
+            "command": int(self.command),
+            "learners": [doc.model_dump() for doc in ensemble_to_documents(self.ensemble)],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], config: AlgorithmConfig) -> InferenceState:
+        ensemble = ensemble_from_documents(
+            [LearnerDocument.model_validate(doc) for doc in data["learners"]]
+        )
+        state = cls(ensemble, config)
+        history = np.array(data["history"], dtype=np.float64)
+        if history.shape != state.history.shape:
+            raise InvalidInputError(
+                f"inference state history has shape {history.shape}, expected {state.history.shape}"
+            )
+        state.history = history
+        state.filled = int(data["filled"])
+        state.position = int(data["position"])
+        state.tick = int(data["tick"])
+        state.intent = Intent(data["intent"])
+        state.command = MotorCommand(data["command"])
+        return state
+
+
+@dataclass
+class OracleState:
+    """Per-learner buffers Xⁱ of oracle-labelled samples and the count of updates so far."""
+
+    n_learners: int
+    features: list[list[Array]] = field(default_factory=list)
+    labels: list[list[int]] = field(default_factory=list)
+    oracle_updates: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.features:
+            self.features = [[] for _ in range(self.n_learners)]
+            self.labels = [[] for _ in range(self.n_learners)]
+
+    @property
+    def pooled(self) -> int:
+        return sum(len(buffer) for buffer in self.labels)
+
+    def observe(
+        self,
+        ensemble: Ensemble,
+        features: Array,
+        filtered: Array,
+        entropies: Array,
+        settings: OracleSettings,
+    ) -> Ensemble | None:
+        """Label this tick for the unconfident learners; at ``pool_size`` return the updated
+        ensemble (every learner updated with its own buffer, in order) and empty the buffers.
+
+        ``features`` (d,) standardised, ``filtered`` (η, 3), ``entropies`` (η,).
+        """
+        agreed, unconfident = oracle_labels(
+            filtered[:, :, None],
+            entropies[:, None],
+            settings.confident_entropy,
+            settings.unconfident_entropy,
+        )
+        label = int(agreed[0])
+        if label == NO_LABEL:
+            return None
+        for i in np.flatnonzero(unconfident[:, 0]):
+            self.features[i].append(features[list(ensemble.subsets[i])])
+            self.labels[i].append(label)
+        if self.pooled < settings.pool_size:
+            return None
+        return self.flush(ensemble)
+
+    def flush(self, ensemble: Ensemble) -> Ensemble:
+        learners = tuple(
+            update(learner, np.array(self.features[i]), np.array(self.labels[i], dtype=np.int64))
+            if self.labels[i]
+            else learner
+            for i, learner in enumerate(ensemble.learners)
+        )
+        self.features = [[] for _ in range(self.n_learners)]
+        self.labels = [[] for _ in range(self.n_learners)]
+        self.oracle_updates += 1
+        return Ensemble(subsets=ensemble.subsets, learners=learners)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "n_learners": self.n_learners,
+            "features": [[row.tolist() for row in buffer] for buffer in self.features],
+            "labels": self.labels,
+            "oracle_updates": self.oracle_updates,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> OracleState:
+        return cls(
+            n_learners=int(data["n_learners"]),
+            features=[[np.array(row, dtype=np.float64) for row in b] for b in data["features"]],
+            labels=[[int(v) for v in buffer] for buffer in data["labels"]],
+            oracle_updates=int(data["oracle_updates"]),
+        )
+
+
+class DeviceStream:
+    """Inference plus oracle for one device, in one process: the reference per-sample engine."""
+
+    def __init__(self, ensemble: Ensemble, config: AlgorithmConfig) -> None:
+        self.config = config
+        self.inference = InferenceState(ensemble, config)
+        self.oracle = OracleState(ensemble.size)
+
+    def step(self, features: Array) -> TickOutput:
+        output = self.inference.step(features, self.config)
+        if self.config.adapt:
+            updated = self.oracle.observe(
+                self.inference.ensemble,
+                features,
+                output.filtered,
+                output.entropies,
+                self.config.oracle,
+            )
+            if updated is not None:
+                self.inference.adopt(updated)
+        return output
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"inference": self.inference.to_dict(), "oracle": self.oracle.to_dict()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], config: AlgorithmConfig) -> DeviceStream:
+        inference = InferenceState.from_dict(data["inference"], config)
+        stream = cls(inference.ensemble, config)
+        stream.inference = inference
+        stream.oracle = OracleState.from_dict(data["oracle"])
+        return stream
