@@ -1,10 +1,11 @@
 """The chunked, vectorised twin of ``streaming.DeviceStream`` for offline evaluation.
 
-It processes runs of ticks between oracle updates as whole arrays: learner probabilities, a
-C-implemented moving median (bottleneck), entropies, the oracle's labels, and the cumulative
-pool count, which tells exactly at which tick the next update happens. The chunk is cut
-there, the learners are updated, and processing resumes on the next tick — so the result is
-identical, tick for tick, to the per-sample engine.
+A chunk of ticks is processed as whole arrays: learner probabilities, a C-implemented moving
+median (bottleneck), entropies. The oracle's labels and the cumulative pool count then say
+exactly at which tick the next update happens; outputs up to that tick are final. The update
+changes only the learners that received samples, so only their rows of the rest of the chunk
+are recomputed before the scan continues — the result is identical, tick for tick, to the
+per-sample engine, with almost no work thrown away.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import bottleneck as bn
 import numpy as np
 from numpy.typing import NDArray
 
+from orthosis import linear_discriminant
 from orthosis.algorithm_config import AlgorithmConfig
 from orthosis.ensemble import (
     NO_LABEL,
@@ -25,13 +27,17 @@ from orthosis.ensemble import (
     oracle_labels,
     threshold_intents,
 )
-from orthosis.intents import INITIAL_INTENT, INITIAL_MOTOR_COMMAND, N_CLASSES, motor_commands
-from orthosis.linear_discriminant import update
+from orthosis.intents import (
+    INITIAL_INTENT,
+    INITIAL_MOTOR_COMMAND,
+    N_CLASSES,
+    MotorCommand,
+    motor_commands,
+)
 
 Array = NDArray[np.float64]
 
-_MIN_CHUNK = 64
-_MAX_CHUNK = 8192
+CHUNK_TICKS = 4096
 
 
 @dataclass(frozen=True)
@@ -51,109 +57,163 @@ class StreamResult:
         return len(self.update_ticks)
 
 
-def run_stream(ensemble: Ensemble, config: AlgorithmConfig, features: Array) -> StreamResult:
-    """Run the method over standardised ``features`` (n, d) from the initial stream state."""
+def moving_median(raw: Array, window: int) -> Array:
+    """Trailing median over the last ``window`` samples (fewer at the start), last axis."""
+    # bottleneck refuses a window longer than the data; with min_count=1 a shorter one is
+    # the same filter there.
+    span = min(window, raw.shape[-1])
+    result: Array = bn.move_median(raw, window=span, axis=-1, min_count=1)
+    return result
+
+
+class _Run:
+    """Mutable state of one ``run_stream`` call."""
+
+    def __init__(self, ensemble: Ensemble, config: AlgorithmConfig, columns: Array) -> None:
+        self.config = config
+        self.columns = columns  # (d, n)
+        self.window = config.median_window_samples
+        self.ensemble = ensemble
+        self.coefs = ensemble.coefficients(config.covariance_regularisation)
+        n = columns.shape[1]
+        self.intents = np.empty(n, dtype=np.int8)
+        self.commands = np.empty(n, dtype=np.int8)
+        self.ensemble_out = np.empty((N_CLASSES, n))
+        self.entropies_out = np.empty((ensemble.size, n))
+        self.update_ticks: list[int] = []
+        self.intent = int(INITIAL_INTENT)
+        self.command = INITIAL_MOTOR_COMMAND
+        self.pooled = 0
+        self._empty_buffers()
+
+    def _empty_buffers(self) -> None:
+        self.buffer_ticks: list[list[NDArray[np.int64]]] = [[] for _ in range(self.ensemble.size)]
+        self.buffer_labels: list[list[NDArray[np.int64]]] = [[] for _ in range(self.ensemble.size)]
+
+    def emit(self, first: int, filtered: Array, entropies: Array) -> None:
+        """Final outputs for ticks first .. first + m from their filtered Φ̂ (η, 3, m)."""
+        combined = combine(filtered, entropies, self.config.oracle.correction_entropy)
+        intents = threshold_intents(combined, self.config.thresholds.as_tuple(), self.intent)
+        commands = motor_commands(intents, self.command)
+        ticks = slice(first, first + intents.shape[0])
+        self.intents[ticks] = intents
+        self.commands[ticks] = commands
+        self.ensemble_out[:, ticks] = combined
+        self.entropies_out[:, ticks] = entropies
+        self.intent = int(intents[-1])
+        self.command = MotorCommand(int(commands[-1]))
+
+    def scan_oracle(self, first: int, filtered: Array, entropies: Array) -> int:
+        """Buffer the oracle's samples from tick ``first`` on; return how many ticks were
+        consumed — up to and including the tick whose samples fill the pool, if any."""
+        settings = self.config.oracle
+        agreed, unconfident = oracle_labels(
+            filtered, entropies, settings.confident_entropy, settings.unconfident_entropy
+        )
+        labelled = agreed != NO_LABEL
+        additions = np.where(labelled, unconfident.sum(axis=0), 0)
+        reached = np.flatnonzero(self.pooled + np.cumsum(additions) >= settings.pool_size)
+        used = int(reached[0]) + 1 if reached.size else agreed.shape[0]
+        for i in range(self.ensemble.size):
+            rows = np.flatnonzero(labelled[:used] & unconfident[i, :used])
+            self.buffer_ticks[i].append(rows + first)
+            self.buffer_labels[i].append(agreed[rows])
+        self.pooled += int(additions[:used].sum())
+        return used
+
+    def update(self, tick: int) -> list[int]:
+        """Update every learner with its buffer; return the indices of learners that changed."""
+        changed = []
+        learners = list(self.ensemble.learners)
+        coefs = list(self.coefs)
+        for i, subset in enumerate(self.ensemble.subsets):
+            if not any(part.size for part in self.buffer_ticks[i]):
+                continue
+            ticks = np.concatenate(self.buffer_ticks[i])
+            samples = self.columns[np.ix_(np.asarray(subset, dtype=np.int64), ticks)].T
+            labels = np.concatenate(self.buffer_labels[i])
+            learners[i] = linear_discriminant.update(learners[i], samples, labels)
+            coefs[i] = linear_discriminant.coefficients(
+                learners[i], self.config.covariance_regularisation
+            )
+            changed.append(i)
+        self.ensemble = Ensemble(subsets=self.ensemble.subsets, learners=tuple(learners))
+        self.coefs = tuple(coefs)
+        self.update_ticks.append(tick)
+        self.pooled = 0
+        self._empty_buffers()
+        return changed
+
+
+def run_stream(
+    ensemble: Ensemble,
+    config: AlgorithmConfig,
+    features: Array,
+    *,
+    chunk_ticks: int = CHUNK_TICKS,
+) -> StreamResult:
+    """Run the method over standardised ``features`` (n, d) from the initial stream state.
+
+    ``chunk_ticks`` changes only speed and memory, never the result (tests vary it).
+    """
     columns = np.ascontiguousarray(np.asarray(features, dtype=np.float64).T)  # (d, n)
     n = columns.shape[1]
-    window = config.median_window_samples
-    eta = ensemble.size
-    coefs = ensemble.coefficients(config.covariance_regularisation)
-    settings = config.oracle
-    thresholds = config.thresholds.as_tuple()
-
-    intents = np.empty(n, dtype=np.int8)
-    commands = np.empty(n, dtype=np.int8)
-    ensemble_out = np.empty((N_CLASSES, n))
-    entropies_out = np.empty((eta, n))
-    update_ticks: list[int] = []
-    buffer_ticks: list[list[NDArray[np.int64]]] = [[] for _ in range(eta)]
-    buffer_labels: list[list[NDArray[np.int64]]] = [[] for _ in range(eta)]
-
-    prefix = np.empty((eta, N_CLASSES, 0))  # raw Φ of the previous window-1 ticks
-    previous_intent = int(INITIAL_INTENT)
-    previous_command = INITIAL_MOTOR_COMMAND
-    pooled = 0
-    chunk = 1024
-    start = 0
-    while start < n:
-        stop = min(n, start + chunk)
-        raw = learner_probabilities(coefs, ensemble.subsets, columns[:, start:stop])
-        joined = np.concatenate([prefix, raw], axis=2)
-        # bottleneck refuses a window longer than the data; with min_count=1 a shorter one is
-        # the same filter there.
-        span = min(window, joined.shape[2])
-        filtered = bn.move_median(joined, window=span, axis=2, min_count=1)[:, :, prefix.shape[2] :]
+    run = _Run(ensemble, config, columns)
+    window = run.window
+    prefix = np.empty((ensemble.size, N_CLASSES, 0))  # raw Φ of the previous window-1 ticks
+    for start in range(0, n, chunk_ticks):
+        stop = min(n, start + chunk_ticks)
+        raw = learner_probabilities(run.coefs, run.ensemble.subsets, columns[:, start:stop])
+        history = np.concatenate([prefix, raw], axis=2)  # raw Φ as the per-sample engine saw it
+        offset = prefix.shape[2]
+        filtered = moving_median(history, window)[:, :, offset:]
         entropies = entropy(filtered)
-        hit = -1
-        if config.adapt:
-            agreed, unconfident = oracle_labels(
-                filtered, entropies, settings.confident_entropy, settings.unconfident_entropy
+        position = 0
+        length = stop - start
+        while position < length:
+            rest = slice(position, length)
+            used = (
+                run.scan_oracle(start + position, filtered[:, :, rest], entropies[:, rest])
+                if config.adapt
+                else length - position
             )
-            additions = np.where(agreed != NO_LABEL, unconfident.sum(axis=0), 0)
-            reached = np.flatnonzero(pooled + np.cumsum(additions) >= settings.pool_size)
-            if reached.size:
-                hit = int(reached[0])
-        used = hit + 1 if hit >= 0 else stop - start
-        filtered = filtered[:, :, :used]
-        entropies = entropies[:, :used]
-        combined = combine(filtered, entropies, settings.correction_entropy)
-        chunk_intents = threshold_intents(combined, thresholds, previous_intent)
-        chunk_commands = motor_commands(chunk_intents, previous_command)
-        ticks = slice(start, start + used)
-        intents[ticks] = chunk_intents
-        commands[ticks] = chunk_commands
-        ensemble_out[:, ticks] = combined
-        entropies_out[:, ticks] = entropies
-        previous_intent = int(chunk_intents[-1])
-        previous_command = type(previous_command)(int(chunk_commands[-1]))
-
-        if config.adapt:
-            labelled = agreed[:used] != NO_LABEL
-            for i in range(eta):
-                rows = np.flatnonzero(labelled & unconfident[i, :used])
-                buffer_ticks[i].append(rows + start)
-                buffer_labels[i].append(agreed[rows])
-            pooled += int(additions[:used].sum())
-            if hit >= 0:
-                ensemble = _flush(ensemble, columns, buffer_ticks, buffer_labels)
-                coefs = ensemble.coefficients(config.covariance_regularisation)
-                update_ticks.append(start + hit)
-                buffer_ticks = [[] for _ in range(eta)]
-                buffer_labels = [[] for _ in range(eta)]
-                pooled = 0
-                # Updates tend to come at a steady rate: size the next chunk to about two
-                # update intervals so little work past the next update is thrown away.
-                chunk = int(np.clip(2 * used, _MIN_CHUNK, _MAX_CHUNK))
-            else:
-                chunk = min(2 * chunk, _MAX_CHUNK)
-        else:
-            chunk = _MAX_CHUNK
-        seen = np.concatenate([prefix, raw[:, :, :used]], axis=2)
-        prefix = seen[:, :, max(0, seen.shape[2] - (window - 1)) :]
-        start += used
-
+            done = slice(position, position + used)
+            run.emit(start + position, filtered[:, :, done], entropies[:, done])
+            position += used
+            if config.adapt and run.pooled >= config.oracle.pool_size:
+                changed = run.update(start + position - 1)
+                if changed and position < length:
+                    _recompute(run, changed, history, offset, position, start, stop)
+                    filtered[changed, :, position:] = _recomputed_median(
+                        history[changed], offset + position, window
+                    )
+                    entropies[changed, position:] = entropy(filtered[changed, :, position:])
+        prefix = history[:, :, max(0, history.shape[2] - (window - 1)) :]
     return StreamResult(
-        intents=intents,
-        commands=commands,
-        ensemble=ensemble_out,
-        entropies=entropies_out,
-        update_ticks=tuple(update_ticks),
-        final_ensemble=ensemble,
+        intents=run.intents,
+        commands=run.commands,
+        ensemble=run.ensemble_out,
+        entropies=run.entropies_out,
+        update_ticks=tuple(run.update_ticks),
+        final_ensemble=run.ensemble,
     )
 
 
-def _flush(
-    ensemble: Ensemble,
-    columns: Array,
-    buffer_ticks: list[list[NDArray[np.int64]]],
-    buffer_labels: list[list[NDArray[np.int64]]],
-) -> Ensemble:
-    learners = []
-    for i, (learner, subset) in enumerate(zip(ensemble.learners, ensemble.subsets, strict=True)):
-        ticks = np.concatenate(buffer_ticks[i]) if buffer_ticks[i] else np.empty(0, np.int64)
-        if ticks.size == 0:
-            learners.append(learner)
-            continue
-        samples = columns[np.ix_(np.asarray(subset, dtype=np.int64), ticks)].T
-        learners.append(update(learner, samples, np.concatenate(buffer_labels[i])))
-    return Ensemble(subsets=ensemble.subsets, learners=tuple(learners))
+def _recompute(
+    run: _Run, changed: list[int], history: Array, offset: int, position: int, start: int, stop: int
+) -> None:
+    """Overwrite the changed learners' raw Φ for the rest of the chunk with the new model's."""
+    coefs = tuple(run.coefs[i] for i in changed)
+    subsets = tuple(run.ensemble.subsets[i] for i in changed)
+    history[changed, :, offset + position :] = learner_probabilities(
+        coefs, subsets, run.columns[:, start + position : stop]
+    )
+
+
+def _recomputed_median(rows: Array, first: int, window: int) -> Array:
+    """Moving median of ``rows`` (k, 3, t) from index ``first`` on, with its trailing window."""
+    low = max(0, first - (window - 1))
+    segment = rows[:, :, low:]
+    # A window cut at the start of the stream (low == 0 with fewer samples) is the same
+    # min_count=1 filter the whole-array call computes there.
+    return moving_median(segment, window)[:, :, first - low :]

@@ -130,14 +130,23 @@ def combine(filtered: Array, entropies: Array, correction_entropy: float) -> Arr
     return total
 
 
+def class_argmax(probabilities: Array) -> NDArray[np.int64]:
+    """np.argmax over the class axis (length 3, axis 0 or -2), first maximum on ties.
+
+    Written as comparisons because numpy's argmax along a non-last axis is slow here.
+    """
+    p0, p1, p2 = np.moveaxis(probabilities, -2 if probabilities.ndim > 2 else 0, 0)
+    return np.where((p0 >= p1) & (p0 >= p2), 0, np.where(p1 >= p2, 1, 2))
+
+
 def threshold_intents(
     ensemble_probabilities: Array, thresholds: tuple[float, float, float], previous: int
 ) -> NDArray[np.int8]:
     """c = argmax Φ̄; the intent is c if Φ̄[c] > L^c, else the previous intent. (3, m) → (m,)."""
-    best = np.argmax(ensemble_probabilities, axis=0)
+    best = class_argmax(ensemble_probabilities)
     m = best.shape[0]
     limits = np.asarray(thresholds)[best]
-    accepted = ensemble_probabilities[best, np.arange(m)] > limits
+    accepted = np.choose(best, ensemble_probabilities) > limits
     last = np.where(accepted, np.arange(m), -1)
     np.maximum.accumulate(last, out=last)
     intents = np.full(m, previous, dtype=np.int8)
@@ -155,7 +164,7 @@ def oracle_labels(
     confident ones disagree — and which learners are unconfident (η, m). Each unconfident
     learner receives its own features with the agreed label.
     """
-    votes = np.argmax(filtered, axis=1)  # (η, m)
+    votes = class_argmax(filtered)  # (η, m)
     confident = entropies < confident_entropy
     lowest = np.where(confident, votes, N_CLASSES).min(axis=0)
     highest = np.where(confident, votes, -1).max(axis=0)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
@@ -228,9 +229,8 @@ class _HeldStream:
         self.previous_tick_value: float | None = None
 
     def push(self, time_ns: int, value: float) -> None:
-        if self.samples and _first_tick_at_or_after(self.samples[-1][0]) == _first_tick_at_or_after(
-            time_ns
-        ):
+        bucket = _first_tick_at_or_after(time_ns)
+        if self.samples and _first_tick_at_or_after(self.samples[-1][0]) == bucket:
             self.samples.pop()
         self.samples.append((time_ns, value))
         if self.first_time_ns is None:
@@ -284,7 +284,7 @@ class FeatureAssembler:
         # ``time`` holds ``before`` and a tick exactly at ``time`` holds ``after``.
         for index in range(self._next_tick_index, time // TICK_PERIOD_NS + 1):
             tick_time = index * TICK_PERIOD_NS
-            emg = after
+            emg = after if tick_time == time or before is None else before
             ticks.append(FeatureTick(index, tick_time, self._tick_vector(tick_time, emg)))
             self._next_tick_index = index + 1
         return ticks
@@ -420,7 +420,7 @@ class _AssemblerState(BaseModel):
             times = held.sample_times_ns
             if len(times) != len(held.sample_values):
                 fail(f"held.{modality}.sample_values", "length differs from sample_times_ns")
-            if any(b < a for a, b in zip(times, times[1:], strict=False)):
+            if any(b < a for a, b in pairwise(times)):
                 fail(f"held.{modality}.sample_times_ns", "times go backwards")
             if (held.last_time_ns is None) != (not times):
                 fail(f"held.{modality}.sample_times_ns", "empty exactly when no sample was seen")

@@ -75,10 +75,44 @@ def fit(features: Array, labels: NDArray[np.integer]) -> LinearDiscriminant:
 def update(
     learner: LinearDiscriminant, samples: Array, labels: NDArray[np.integer]
 ) -> LinearDiscriminant:
-    """Apply the paper's update once per sample, in order; returns a new learner.
+    """Apply the paper's update for every sample, as if one at a time in order; returns a new
+    learner.
 
-    μ̃ₖ = (nₖ μₖ + z)/(nₖ+1);  Σ̃ = N/(N+1) Σ + 1/(N+1) · nₖ/(nₖ+1) (z−μₖ)(z−μₖ)ᵀ.
+    Per sample z of class k:  μ̃ₖ = (nₖ μₖ + z)/(nₖ+1);
+    Σ̃ = N/(N+1) Σ + 1/(N+1) · nₖ/(nₖ+1) (z−μₖ)(z−μₖ)ᵀ.
+    Chained over a batch this is the exact merge of scatter matrices (Chan et al.), which we
+    compute in one step per class; ``update_one_at_a_time`` is the literal loop, and a test
+    holds the two equal.
     """
+    samples = np.asarray(samples, dtype=np.float64)
+    labels = np.asarray(labels)
+    if samples.shape[0] == 0:
+        return learner
+    means = learner.means.copy()
+    counts = learner.class_counts.copy()
+    total = int(counts.sum())
+    scatter = learner.covariance * total
+    for k in np.unique(labels):
+        batch = samples[labels == k]
+        m_k = batch.shape[0]
+        n_k = int(counts[k])
+        batch_mean = batch.mean(axis=0)
+        centred = batch - batch_mean
+        offset = batch_mean - means[k]
+        scatter = (
+            scatter + centred.T @ centred + (n_k * m_k / (n_k + m_k)) * np.outer(offset, offset)
+        )
+        means[k] = (n_k * means[k] + m_k * batch_mean) / (n_k + m_k)
+        counts[k] = n_k + m_k
+    return LinearDiscriminant(
+        means=means, class_counts=counts, covariance=scatter / int(counts.sum())
+    )
+
+
+def update_one_at_a_time(
+    learner: LinearDiscriminant, samples: Array, labels: NDArray[np.integer]
+) -> LinearDiscriminant:
+    """The paper's update formula applied literally, sample by sample (reference for tests)."""
     means = learner.means.copy()
     counts = learner.class_counts.copy()
     covariance = learner.covariance.copy()

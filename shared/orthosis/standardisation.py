@@ -60,19 +60,20 @@ class Standardiser:
         if not np.all(np.isfinite(x)):
             row, col = np.argwhere(~np.isfinite(x))[0]
             raise InvalidInputError(
-                f"standardiser: training features row {row}, column {col} is {x[row, col]!r}"
+                f"standardiser: training features row {row}, column {col} is {float(x[row, col])}"
             )
         mean = x.mean(axis=0)
         scale = x.std(axis=0)
         # A column that never varies in the training data (say the motor held still during
         # calibration) has std 0: dividing by it would turn every later value into ±inf or
         # NaN and poison the LDA. Scale 1 keeps it finite (0 on the training data, the raw
-        # deviation afterwards). The test is exact equality, not std == 0, because the mean
-        # of n equal floats can be an ulp off and give a spurious std of ~1e-17; the mean is
-        # then set to the column's value so the training data maps to exactly 0.
+        # deviation afterwards). Constancy is tested by exact equality because the mean of
+        # n equal floats can be an ulp off and give a spurious std of ~1e-17; the mean is
+        # then the column's value, so the training data maps to exactly 0. A std below
+        # scikit-learn's floor of 10·eps (rounding noise, or underflow to 0) counts as zero.
         constant = np.all(x == x[0], axis=0)
-        scale[constant] = 1.0
         mean[constant] = x[0, constant]
+        scale[constant | (scale < 10 * np.finfo(np.float64).eps)] = 1.0
         return cls(mean=mean, scale=scale)
 
     def transform(self, features: ArrayLike) -> NDArray[np.float64]:
@@ -84,7 +85,7 @@ class Standardiser:
             )
         if not np.all(np.isfinite(x)):
             raise InvalidInputError(
-                f"standardiser: features contain a non-finite value: {x[~np.isfinite(x)][0]!r}"
+                f"standardiser: features contain a non-finite value {float(x[~np.isfinite(x)][0])}"
             )
         result: NDArray[np.float64] = (x - self.mean) / self.scale
         return result

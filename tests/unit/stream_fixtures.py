@@ -1,4 +1,4 @@
-"""Synthetic, seeded feature streams with drift, shared by the engine tests."""
+"""Synthetic, seeded feature streams with drift, shared by the engine tests and benchmarks."""
 
 from __future__ import annotations
 
@@ -7,23 +7,25 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis.ensemble import Ensemble, fit_ensemble, random_subsets
+from orthosis.ensemble import Ensemble, Subsets, fit_ensemble, random_subsets
 
 
 @dataclass(frozen=True)
 class SyntheticSubject:
-    """Class centres (3, d); on the ``fading`` features (d,) class separation fades over a
-    stream, as when electrodes lose contact."""
+    """Class centres (3, d) over three kinds of feature: stable ones; ``fading`` ones whose
+    class separation shrinks over a stream (electrodes losing contact); ``weak`` ones that
+    barely separate the classes at all (a poorly placed electrode)."""
 
     centres: NDArray[np.float64]
     fading: NDArray[np.bool_]
+    weak: NDArray[np.bool_]
 
     @classmethod
     def draw(cls, rng: np.random.Generator, n_features: int = 11) -> SyntheticSubject:
+        kind = rng.permutation(np.arange(n_features) % 3)
         centres = rng.normal(0.0, 1.5, size=(3, n_features))
-        # Half the features lose their class information: learners built on them lose
-        # confidence while the others stay confident, the situation the oracle is made for.
-        return cls(centres=centres, fading=rng.random(n_features) < 0.5)
+        centres[:, kind == 2] *= 0.1
+        return cls(centres=centres, fading=kind == 1, weak=kind == 2)
 
     def stream(
         self, rng: np.random.Generator, n: int, drift_scale: float = 1.0
@@ -41,15 +43,19 @@ class SyntheticSubject:
         noise = rng.normal(0.0, 1.0, size=(n, self.centres.shape[1]))
         return self.centres[labels] * separation + noise, labels
 
+    def views(self) -> Subsets:
+        """One subset per kind of feature: learners that stay confident, lose confidence, or
+        are never confident — so the oracle has work to do."""
+        groups = (~(self.fading | self.weak), self.fading, self.weak)
+        return tuple(tuple(int(i) for i in np.flatnonzero(g)) for g in groups if g.any())
+
 
 def subject_and_ensemble(
-    rng: np.random.Generator, n_features: int = 11
+    rng: np.random.Generator, n_features: int = 11, random_learners: tuple[int, int] = (3, 6)
 ) -> tuple[SyntheticSubject, Ensemble]:
-    """A subject and an ensemble trained on its undrifted data: random subsets, plus learners
-    that see only fading features (they become unconfident) or only stable ones."""
+    """A subject and an ensemble trained on its undrifted data: random subsets plus the
+    subject's three views."""
     subject = SyntheticSubject.draw(rng, n_features)
     features, labels = subject.stream(rng, 600, drift_scale=0.0)
-    fading = tuple(int(i) for i in np.flatnonzero(subject.fading)) or (0,)
-    stable = tuple(int(i) for i in np.flatnonzero(~subject.fading)) or (0,)
-    subsets = (*random_subsets(n_features, rng, ensemble_sizes=(3, 6)), fading, stable)
+    subsets = (*random_subsets(n_features, rng, ensemble_sizes=random_learners), *subject.views())
     return subject, fit_ensemble(features, labels, subsets)

@@ -26,7 +26,7 @@ def run_per_sample(stream: DeviceStream, features: np.ndarray) -> tuple[np.ndarr
     )
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
     n=st.integers(1, 3000),
@@ -34,9 +34,16 @@ def run_per_sample(stream: DeviceStream, features: np.ndarray) -> tuple[np.ndarr
     adapt=st.booleans(),
     threshold=st.floats(0.0, 0.9),
     unconfident=st.sampled_from([0.8, 0.3]),
+    chunk_ticks=st.sampled_from([1, 5, 26, 64, 4096]),
 )
 def test_streaming_equals_batch(
-    seed: int, n: int, pool_size: int, adapt: bool, threshold: float, unconfident: float
+    seed: int,
+    n: int,
+    pool_size: int,
+    adapt: bool,
+    threshold: float,
+    unconfident: float,
+    chunk_ticks: int,
 ) -> None:
     rng = np.random.default_rng(seed)
     subject, ensemble = subject_and_ensemble(rng)
@@ -47,7 +54,7 @@ def test_streaming_equals_batch(
         oracle=OracleSettings(pool_size=pool_size, unconfident_entropy=unconfident),
         thresholds=Thresholds(relax=threshold, open=threshold, close=threshold),
     )
-    batch = run_stream(ensemble, config, features)
+    batch = run_stream(ensemble, config, features, chunk_ticks=chunk_ticks)
     stream = DeviceStream(ensemble, config)
     intents, commands, combined, entropies = run_per_sample(stream, features)
     np.testing.assert_array_equal(intents, batch.intents)
@@ -59,7 +66,7 @@ def test_streaming_equals_batch(
 
 def test_dssm_updates_happen_on_a_drifting_stream() -> None:
     """Guards the equality test above against passing vacuously with no updates at all."""
-    rng = np.random.default_rng(7)
+    rng = np.random.default_rng(9)  # a draw whose weak learner is unconfident (fixture)
     subject, ensemble = subject_and_ensemble(rng)
     features, _ = subject.stream(rng, 5000)
     result = run_stream(ensemble, AlgorithmConfig(), features)

@@ -99,9 +99,7 @@ def test_envelope_does_not_mutate_its_input() -> None:
 
 @settings(max_examples=50, deadline=None)
 @given(
-    raw=st.lists(
-        st.lists(st.integers(-128, 127), min_size=8, max_size=8), min_size=1, max_size=60
-    ),
+    raw=st.lists(st.lists(st.integers(-128, 127), min_size=8, max_size=8), min_size=1, max_size=60),
     window=st.integers(1, 50),
 )
 def test_envelope_matches_bottleneck_moving_mean(raw: list[list[int]], window: int) -> None:

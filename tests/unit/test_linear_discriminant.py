@@ -40,6 +40,20 @@ def test_incremental_update_equals_batch_refit(data: tuple[np.ndarray, np.ndarra
     np.testing.assert_allclose(incremental.covariance, batch.covariance, rtol=1e-9, atol=1e-8)
 
 
+@settings(max_examples=200, deadline=None)
+@given(split_data())
+def test_merged_update_equals_the_papers_formula_one_sample_at_a_time(
+    data: tuple[np.ndarray, np.ndarray, int],
+) -> None:
+    features, labels, split = data
+    start = lda.fit(features[:split], labels[:split])
+    merged = lda.update(start, features[split:], labels[split:])
+    literal = lda.update_one_at_a_time(start, features[split:], labels[split:])
+    np.testing.assert_array_equal(merged.class_counts, literal.class_counts)
+    np.testing.assert_allclose(merged.means, literal.means, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(merged.covariance, literal.covariance, rtol=1e-9, atol=1e-8)
+
+
 @settings(max_examples=100, deadline=None)
 @given(split_data(), st.floats(-50, 50))
 def test_probabilities_are_valid(data: tuple[np.ndarray, np.ndarray, int], shift: float) -> None:
