@@ -14,6 +14,8 @@ from collections.abc import Callable
 
 import zenoh
 
+from orthosis_services.bus.entities import undeclare_quietly
+
 logger = logging.getLogger(__name__)
 
 
@@ -41,10 +43,7 @@ class ChannelPump:
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Undeclare the subscriber and wait for the pump thread to finish."""
-        try:
-            self._subscriber.undeclare()
-        except zenoh.ZError as error:  # the session is already closed
-            logger.debug("undeclare after close: %s", error)
+        undeclare_quietly(self._subscriber)
         self._thread.join(timeout_s)
         if self._thread.is_alive():
             logger.warning("pump thread %s did not stop within %g s", self._thread.name, timeout_s)

@@ -11,7 +11,7 @@ class BusConnectionError(ServiceError):
     """The Zenoh session could not be opened (for a client: no router at the endpoints)."""
 
 
-class PresenceTimeout(ServiceError, TimeoutError):
+class PresenceTimeoutError(ServiceError, TimeoutError):
     """Expected liveliness tokens did not all appear before the deadline."""
 
     def __init__(self, missing: list[str], timeout_s: float) -> None:
@@ -21,7 +21,7 @@ class PresenceTimeout(ServiceError, TimeoutError):
         self.missing = sorted(missing)
 
 
-class RejectedInput(ServiceError):
+class InputRejectedError(ServiceError):
     """Raised by a message handler to reject a well-formed message it cannot accept.
 
     The inbox counts, logs and reports it exactly like a malformed payload, under ``reason``.

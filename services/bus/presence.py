@@ -15,7 +15,8 @@ import zenoh
 
 from orthosis import keys
 from orthosis_services.bus.channel_pump import ChannelPump
-from orthosis_services.bus.errors import PresenceTimeout
+from orthosis_services.bus.entities import undeclare_quietly
+from orthosis_services.bus.errors import PresenceTimeoutError
 
 
 class Presence:
@@ -28,10 +29,7 @@ class Presence:
 
     def close(self) -> None:
         for token in self._tokens:
-            try:
-                token.undeclare()
-            except zenoh.ZError:
-                pass  # the session is closed: the token is gone already
+            undeclare_quietly(token)
         self._tokens.clear()
 
     def __enter__(self) -> Presence:
@@ -48,7 +46,7 @@ class Presence:
 
 def wait_for_presence(session: zenoh.Session, token_keys: Iterable[str], timeout_s: float) -> None:
     """Block until every key in ``token_keys`` has a liveliness token, or raise
-    ``PresenceTimeout`` naming the missing ones after ``timeout_s``."""
+    ``PresenceTimeoutError`` naming the missing ones after ``timeout_s``."""
     wanted = set(token_keys)
     present: set[str] = set()
     changes: queue.Queue[zenoh.Sample] = queue.Queue()
@@ -66,7 +64,7 @@ def wait_for_presence(session: zenoh.Session, token_keys: Iterable[str], timeout
         while not wanted <= present:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                raise PresenceTimeout(sorted(wanted - present), timeout_s)
+                raise PresenceTimeoutError(sorted(wanted - present), timeout_s)
             try:
                 sample = changes.get(timeout=remaining)
             except queue.Empty:

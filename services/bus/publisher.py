@@ -18,13 +18,14 @@ BLOCK a slow subscriber stalls the publisher):
 from __future__ import annotations
 
 import logging
-from enum import Enum
+from enum import Enum, unique
 from typing import Generic, NamedTuple, TypeVar
 
 import zenoh
 
 from orthosis import keys
 from orthosis.messages import Event, Message, encode
+from orthosis_services.bus.entities import undeclare_quietly
 
 logger = logging.getLogger(__name__)
 
@@ -39,6 +40,7 @@ class _QoS(NamedTuple):
     express: bool
 
 
+@unique  # equal QoS tuples would silently alias two members
 class Delivery(Enum):
     """How a topic's messages travel. Choose per topic; see the module docstring for why."""
 
@@ -82,8 +84,13 @@ class TypedPublisher(Generic[M]):
             )
         self._publisher.put(encode(message))
 
+    @property
+    def zenoh_publisher(self) -> zenoh.Publisher:
+        """The underlying publisher, e.g. for a matching listener."""
+        return self._publisher
+
     def close(self) -> None:
-        self._publisher.undeclare()
+        undeclare_quietly(self._publisher)
 
 
 def publish(session: zenoh.Session, key_expr: str, message: Message, delivery: Delivery) -> None:

@@ -46,7 +46,8 @@ def query_into(
             logger.info("query %s failed (attempt %d): %s", selector, attempt, error)
         if got_reply:
             return True
-        if stop.wait(retry_interval_s):
-            break
+        if attempt < attempts and stop.wait(retry_interval_s):
+            logger.info("query %s: stopped after %d attempt(s)", selector, attempt)
+            return False
     logger.info("query %s: no reply after %d attempts", selector, attempts)
     return False

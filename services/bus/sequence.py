@@ -76,9 +76,7 @@ class SequenceGuard:
         if seq == state.seq:
             return SequenceViolation("duplicate_seq", f"seq {seq} was already received")
         if seq < state.seq:
-            return SequenceViolation(
-                "out_of_order_seq", f"seq {seq} arrived after seq {state.seq}"
-            )
+            return SequenceViolation("out_of_order_seq", f"seq {seq} arrived after seq {state.seq}")
         if (
             sensor_time_ns is not None
             and state.sensor_time_ns is not None

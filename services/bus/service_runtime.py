@@ -22,6 +22,7 @@ import zenoh
 from pydantic_settings import BaseSettings
 
 from orthosis_services.bus.errors import BusConnectionError
+from orthosis_services.bus.settings_loading import load_settings
 from orthosis_services.bus.zenoh_config import (
     BusSettings,
     add_bus_arguments,
@@ -58,11 +59,12 @@ def add_service_arguments(parser: argparse.ArgumentParser) -> None:
 
 def settings_from_args(cls: type[S], args: argparse.Namespace) -> S:
     """``cls`` from the given CLI arguments whose names are fields of ``cls``, then the
-    environment, then ``--settings-file``, then defaults."""
+    environment, then ``--settings-file``, then defaults. Raises ``ValueError`` (pydantic's
+    ``ValidationError`` or ``UnknownSettingError``) naming what is wrong."""
     given: dict[str, Any] = {
         name: value for name, value in vars(args).items() if name in cls.model_fields
     }
-    return cls(_env_file=getattr(args, "settings_file", None), **given)
+    return load_settings(cls, given, getattr(args, "settings_file", None))
 
 
 def configure_logging(level: str) -> None:

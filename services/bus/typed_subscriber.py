@@ -27,7 +27,7 @@ from orthosis import keys
 from orthosis.errors import InvalidInputError
 from orthosis.messages import Message, decode
 from orthosis_services.bus.channel_pump import ChannelPump
-from orthosis_services.bus.errors import RejectedInput
+from orthosis_services.bus.errors import InputRejectedError
 from orthosis_services.bus.rejections import RejectionReporter, invalid_reason
 from orthosis_services.bus.sequence import SequenceGuard
 
@@ -111,9 +111,7 @@ class Inbox:
         self.rejections = rejections
         self.sequence = sequence if sequence is not None else SequenceGuard()
         self._session = session
-        self._queue: queue.PriorityQueue[tuple[int, int, _Pending]] = queue.PriorityQueue(
-            capacity
-        )
+        self._queue: queue.PriorityQueue[tuple[int, int, _Pending]] = queue.PriorityQueue(capacity)
         self._channel_capacity = channel_capacity
         self._clock_ns = clock_ns
         self._order = itertools.count()
@@ -229,7 +227,7 @@ class Inbox:
                 return
         try:
             subscription.handler(Received(key, topic, device, message, pending.received_ns))
-        except RejectedInput as rejected:
+        except InputRejectedError as rejected:
             reject(device, topic, rejected.reason, rejected.text, sensor_time_ns=sensor_time_ns)
 
 

@@ -18,6 +18,8 @@ import zenoh
 from pydantic import field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from orthosis_services.bus.settings_loading import load_settings
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 ZenohMode = Literal["client", "peer", "router"]
 
@@ -37,7 +39,7 @@ class BusSettings(BaseSettings):
     ``ORTHOSIS_ZENOH_CONNECT`` / ``ORTHOSIS_ZENOH_LISTEN`` (comma-separated endpoints),
     ``ORTHOSIS_ZENOH_MULTICAST_SCOUTING``, ``ORTHOSIS_ZENOH_CONFIG_FILE``."""
 
-    model_config = SettingsConfigDict(env_prefix="ORTHOSIS_ZENOH_", extra="forbid", frozen=True)
+    model_config = SettingsConfigDict(env_prefix="ORTHOSIS_ZENOH_", extra="ignore", frozen=True)
 
     mode: ZenohMode = "client"
     # None means "the default for the mode": a client or peer joins the local router, a router
@@ -119,15 +121,23 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def bus_settings_from_args(args: argparse.Namespace, *, env_file: Path | None = None) -> BusSettings:
-    """Bus settings from parsed ``add_bus_arguments`` arguments, environment and ``env_file``."""
-    given = {field: getattr(args, dest) for dest, field in _ARGUMENT_FIELDS.items() if hasattr(args, dest)}
-    return BusSettings(_env_file=env_file, **given)
+def bus_settings_from_args(args: argparse.Namespace) -> BusSettings:
+    """Bus settings from parsed ``add_bus_arguments`` arguments, the environment and the
+    ``--settings-file`` if given; raises ``ValueError`` (pydantic's ``ValidationError``, or
+    ``UnknownSettingError`` for a misspelt ``ORTHOSIS_ZENOH_*`` name)."""
+    given = {
+        field: getattr(args, dest)
+        for dest, field in _ARGUMENT_FIELDS.items()
+        if hasattr(args, dest)
+    }
+    return load_settings(BusSettings, given, getattr(args, "settings_file", None))
 
 
 def make_zenoh_config(settings: BusSettings) -> zenoh.Config:
     """A ``zenoh.Config``: the config file if any, overridden by the explicit settings."""
-    config = zenoh.Config.from_file(settings.config_file) if settings.config_file else zenoh.Config()
+    config = (
+        zenoh.Config.from_file(settings.config_file) if settings.config_file else zenoh.Config()
+    )
     config.insert_json5("mode", json.dumps(settings.mode))
     config.insert_json5("connect/endpoints", json.dumps(settings.connect_endpoints))
     if settings.listen:

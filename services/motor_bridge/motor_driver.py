@@ -87,7 +87,9 @@ class SimulatedMotor:
         position_counts: float | None = None,
     ) -> None:
         self.dynamics = dynamics if dynamics is not None else TendonDynamics()
-        start = self.dynamics.extended_position_counts if position_counts is None else position_counts
+        start = (
+            self.dynamics.extended_position_counts if position_counts is None else position_counts
+        )
         self._position = self.dynamics.clamp(start)
         self._velocity = 0.0
         self._target: float | None = None  # None: holding in place

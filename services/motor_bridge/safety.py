@@ -274,7 +274,9 @@ class MotorSafety:
         self._fresh = False
         if self._effective() == self._behaviour:
             return Outcome()  # masked by the override: nothing changes for the motor
-        return self._apply((SafetyEvent("watchdog_hold", "warning", f"holding: {text}", {"clock": clock}),))
+        return self._apply(
+            (SafetyEvent("watchdog_hold", "warning", f"holding: {text}", {"clock": clock}),)
+        )
 
     def _apply(self, events: tuple[SafetyEvent, ...]) -> Outcome:
         behaviour = self._effective()

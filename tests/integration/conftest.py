@@ -1,0 +1,219 @@
+"""Fixtures for tests over real Zenoh: an embedded router on a free loopback port (multicast
+scouting off), plain client sessions, collectors that wait on what services publish, and real
+service subprocesses that are waited for by liveliness token and stopped with SIGTERM."""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Generic, TypeVar
+
+import pytest
+import zenoh
+
+from orthosis import keys
+from orthosis.errors import InvalidInputError
+from orthosis.messages import Message, decode
+from orthosis_services.bus import (
+    BusSettings,
+    PresenceTimeoutError,
+    make_zenoh_config,
+    wait_for_presence,
+)
+
+M = TypeVar("M", bound=Message)
+
+READY_TIMEOUT_S = 30.0
+STOP_TIMEOUT_S = 15.0
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port: int = probe.getsockname()[1]
+        return port
+
+
+def client_config(endpoint: str) -> zenoh.Config:
+    return make_zenoh_config(BusSettings(mode="client", connect=[endpoint]))
+
+
+@pytest.fixture
+def router_endpoint() -> Iterator[str]:
+    """An embedded Zenoh router in this process; yields its ``tcp/127.0.0.1:<port>``."""
+    for _attempt in range(5):
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        config = make_zenoh_config(BusSettings(mode="router", listen=[endpoint], connect=[]))
+        try:
+            router = zenoh.open(config)
+        except zenoh.ZError:  # the port was taken between probing and listening
+            continue
+        with router:
+            yield endpoint
+        return
+    raise RuntimeError("could not start an embedded router on a free port")
+
+
+@pytest.fixture
+def session(router_endpoint: str) -> Iterator[zenoh.Session]:
+    """A plain client session of the test, connected to the embedded router."""
+    with zenoh.open(client_config(router_endpoint)) as client:
+        yield client
+
+
+class Collector(Generic[M]):
+    """Receives ``schema`` messages on ``key_expr`` into a queue; ``expect`` waits for one."""
+
+    def __init__(self, session: zenoh.Session, key_expr: str, schema: type[M]) -> None:
+        self.key_expr = key_expr
+        self.schema = schema
+        self.seen: list[M] = []
+        self._queue: queue.Queue[M] = queue.Queue()
+        self._subscriber = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(8192))
+        self._thread = threading.Thread(target=self._pump, name=f"collect {key_expr}", daemon=True)
+        self._thread.start()
+
+    def _pump(self) -> None:
+        try:
+            for sample in self._subscriber.handler:
+                try:
+                    self._queue.put(decode(self.schema, sample.payload.to_bytes()))
+                except InvalidInputError as error:  # a test failure, reported by expect()
+                    print(f"collector {self.key_expr}: {error}", file=sys.stderr)
+        except zenoh.ZError:
+            pass
+
+    def expect(self, predicate: Callable[[M], bool], *, what: str, timeout_s: float = 10.0) -> M:
+        """The first message from now on matching ``predicate``; fail after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                message = self._queue.get(timeout=remaining)
+            except queue.Empty:
+                break
+            self.seen.append(message)
+            if predicate(message):
+                return message
+        recent = "\n  ".join(repr(m) for m in self.seen[-8:])
+        raise AssertionError(
+            f"no {what} on {self.key_expr} within {timeout_s} s; last seen:\n  {recent}"
+        )
+
+    def drain(self) -> list[M]:
+        """Everything received and not yet looked at, without waiting."""
+        drained = []
+        while True:
+            try:
+                drained.append(self._queue.get_nowait())
+            except queue.Empty:
+                self.seen.extend(drained)
+                return drained
+
+    def close(self) -> None:
+        self._subscriber.undeclare()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
+        self._thread.join(5.0)
+
+
+@pytest.fixture
+def collect(session: zenoh.Session) -> Iterator[Callable[[str, type[M]], Collector[M]]]:
+    """Factory of collectors on the test session, closed at the end of the test."""
+    collectors: list[Collector[Any]] = []
+
+    def make(key_expr: str, schema: type[M]) -> Collector[M]:
+        collector = Collector(session, key_expr, schema)
+        collectors.append(collector)
+        return collector
+
+    yield make
+    for collector in collectors:
+        collector.close()
+
+
+@dataclass
+class ServiceProcess:
+    """A service started as a real OS process."""
+
+    name: str
+    process: subprocess.Popen[bytes]
+    log_path: Path
+    exit_code: int | None = field(default=None)
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def stop(self) -> int:
+        """SIGTERM, then wait for the exit code (killing only if it hangs, which fails)."""
+        if self.exit_code is None:
+            if self.process.poll() is None:
+                self.process.send_signal(signal.SIGTERM)
+            try:
+                self.exit_code = self.process.wait(STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+                self.exit_code = -9
+        return self.exit_code
+
+
+StartService = Callable[..., ServiceProcess]
+
+
+@pytest.fixture
+def start_service(
+    router_endpoint: str, session: zenoh.Session, tmp_path: Path
+) -> Iterator[StartService]:
+    """``start_service(module, service, devices, *args)`` runs
+    ``python -m orthosis_services.<module> --connect <router> *args``, waits for the
+    liveliness tokens ``keys.alive(device, service)``; at teardown every process still running
+    is stopped with SIGTERM and must exit with code 0."""
+    started: list[ServiceProcess] = []
+    # The services must see the test's router only, whatever the developer's shell exports.
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("ORTHOSIS_")}
+
+    def start(module: str, service: str, devices: list[str], *args: str) -> ServiceProcess:
+        log_path = tmp_path / f"{module}-{len(started)}.log"
+        command = [
+            sys.executable,
+            "-m",
+            f"orthosis_services.{module}",
+            "--connect",
+            router_endpoint,
+            *args,
+        ]
+        with log_path.open("wb") as log:
+            process = subprocess.Popen(
+                command, stdout=log, stderr=subprocess.STDOUT, env=environment
+            )
+        service_process = ServiceProcess(service, process, log_path)
+        started.append(service_process)
+        wanted = [keys.alive(device, service) for device in devices]
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while True:
+            # Short waits, so that a process dying at start-up fails the test at once.
+            try:
+                wait_for_presence(session, wanted, timeout_s=1.0)
+                return service_process
+            except PresenceTimeoutError as error:
+                if process.poll() is not None or time.monotonic() > deadline:
+                    service_process.stop()
+                    raise AssertionError(
+                        f"{service} not ready ({error}); exit code {process.poll()}; "
+                        f"log:\n{service_process.log()}"
+                    ) from None
+
+    yield start
+    failures = []
+    for service_process in started:
+        code = service_process.stop()
+        if code != 0:
+            failures.append(f"{service_process.name} exited with {code}:\n{service_process.log()}")
+    assert not failures, "\n".join(failures)

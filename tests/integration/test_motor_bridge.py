@@ -1,0 +1,342 @@
+"""The motor bridge as a real process over a real Zenoh router: commands follow intents, bad
+input never moves the motor, the override wins, the watchdog holds, devices never mix."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+import zenoh
+
+from orthosis import keys
+from orthosis.intents import Intent, MotorCommand
+from orthosis.messages import (
+    Event,
+    FeatureVector,
+    IntentMessage,
+    Message,
+    ModelAnnouncement,
+    MotorCommandMessage,
+    MotorState,
+    Override,
+    encode,
+)
+from tests.integration.conftest import Collector, StartService, free_port
+
+MS = 1_000_000
+RETRACT, EXTEND = MotorCommand.RETRACT_TENDON, MotorCommand.EXTEND_TENDON
+Collect = Callable[[str, type[Any]], Collector[Any]]
+
+
+def intent(
+    device: str,
+    seq: int,
+    value: Intent,
+    *,
+    sensor_time_ns: int | None = None,
+    version: int = 1,
+) -> IntentMessage:
+    return IntentMessage(
+        device=device,
+        seq=seq,
+        sensor_time_ns=seq * 10 * MS if sensor_time_ns is None else sensor_time_ns,
+        intent=value,
+        ensemble_probabilities=[0.1, 0.8, 0.1],
+        model_version=version,
+        config_version=0,
+    )
+
+
+def put(session: zenoh.Session, key: str, message: Message | bytes) -> None:
+    session.put(key, message if isinstance(message, bytes) else encode(message))
+
+
+class Bridge:
+    """What one device's bridge publishes, collected from before it starts."""
+
+    def __init__(self, collect: Collect, device: str) -> None:
+        self.device = device
+        self.commands: Collector[MotorCommandMessage] = collect(
+            keys.motor_command(device), MotorCommandMessage
+        )
+        self.states: Collector[MotorState] = collect(keys.motor_state(device), MotorState)
+        self.events: Collector[Event] = collect(keys.events(device), Event)
+
+    def command_for(self, seq: int, *, source: str = "classifier") -> MotorCommandMessage:
+        return self.commands.expect(
+            lambda m: m.seq == seq and m.source == source, what=f"{source} command for seq {seq}"
+        )
+
+    def event(self, kind: str, **details: object) -> Event:
+        return self.events.expect(
+            lambda e: e.kind == kind and all(e.details.get(k) == v for k, v in details.items()),
+            what=f"{kind} event {details}",
+        )
+
+
+def start_bridge(start_service: StartService, devices: list[str], *args: str) -> None:
+    """Start a bridge accepting model version 1. Its watchdog waits 5 s unless ``args`` say
+    otherwise (a later option wins), so only the watchdog tests see holds between intents."""
+    device_args = [arg for device in devices for arg in ("--device", device)]
+    start_service(
+        "motor_bridge", "motor_bridge", devices, *device_args, "--model-version", "1",
+        "--no-query-model", "--watchdog-timeout-ms", "5000", *args,
+    )  # fmt: skip
+
+
+def test_commands_follow_intents(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"])
+    expected = [(Intent.RELAX, EXTEND), (Intent.OPEN, RETRACT), (Intent.RELAX, RETRACT)]
+    expected += [(Intent.CLOSE, EXTEND), (Intent.OPEN, RETRACT)]
+    for seq, (value, command) in enumerate(expected, start=1):
+        put(session, keys.intent("d1"), intent("d1", seq, value))
+        message = bridge.command_for(seq)
+        assert message.command == command
+        assert message.sensor_time_ns == seq * 10 * MS
+        assert message.model_version == 1
+    # The simulated tendon retracts: the state shows it moving, released from the start hold.
+    state = bridge.states.expect(lambda s: s.position_counts > 500, what="a retracting motor")
+    assert state.command == RETRACT
+    assert not state.holding
+    assert state.sensor_time_ns == 50 * MS
+
+
+def _with(payload: bytes, old: bytes, new: bytes) -> bytes:
+    assert old in payload
+    return payload.replace(old, new)
+
+
+def test_bad_intents_are_rejected_reported_and_never_move_the_motor(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"])
+
+    # Every bad intent says OPEN: had one been applied, the RELAX after it would retract.
+    def edited(old: bytes, new: bytes) -> Callable[[int], bytes]:
+        return lambda seq: _with(encode(intent("d1", seq, Intent.OPEN)), old, new)
+
+    bad_payloads: list[tuple[str, Callable[[int], bytes]]] = [
+        ("not_json", lambda seq: b"{not json"),
+        ("non_finite", edited(b"0.8", b"NaN")),
+        ("wrong_length", edited(b"[0.1,0.8,0.1]", b"[0.1,0.8]")),
+        ("missing_field", edited(b'"intent":1,', b"")),
+        ("unknown_field", edited(b'"intent":1,', b'"intent":1,"x":3,')),
+        ("wrong_schema_version", edited(b'"schema_version":1', b'"schema_version":9')),
+        ("unknown_device", lambda seq: encode(intent("ghost", seq, Intent.OPEN))),
+        ("unknown_model_version", lambda seq: encode(intent("d1", seq, Intent.OPEN, version=7))),
+    ]
+    for case, (reason, make_payload) in enumerate(bad_payloads):
+        bad_seq, marker_seq = 2 * case + 1, 2 * case + 2
+        put(session, keys.intent("d1"), make_payload(bad_seq))
+        event = bridge.event("rejected", reason=reason, topic="intent")
+        assert event.severity == "warning"
+        assert event.details["count"] == 1
+        put(session, keys.intent("d1"), intent("d1", marker_seq, Intent.RELAX))
+        assert bridge.command_for(marker_seq).command == EXTEND, reason
+    assert all(m.command == EXTEND for m in bridge.commands.seen)
+    state = bridge.states.expect(lambda s: not s.holding, what="a released motor")
+    assert state.position_counts == pytest.approx(0.0, abs=1.0)
+
+
+def test_duplicated_and_out_of_order_seq_are_rejected(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"])
+    put(session, keys.intent("d1"), intent("d1", 10, Intent.OPEN))
+    assert bridge.command_for(10).command == RETRACT
+    put(session, keys.intent("d1"), intent("d1", 10, Intent.CLOSE))
+    bridge.event("rejected", reason="duplicate_seq")
+    put(session, keys.intent("d1"), intent("d1", 9, Intent.CLOSE))
+    bridge.event("rejected", reason="out_of_order_seq")
+    put(session, keys.intent("d1"), intent("d1", 11, Intent.RELAX))
+    # Relax repeats "retract": neither CLOSE was applied.
+    assert bridge.command_for(11).command == RETRACT
+    assert [m.seq for m in bridge.commands.seen] == [10, 11]
+
+
+def test_a_restarted_intent_source_is_followed(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"])
+    put(session, keys.intent("d1"), intent("d1", 1000, Intent.OPEN))
+    bridge.command_for(1000)
+    for seq in range(5):  # the inference restarted and counts from 0 again
+        put(session, keys.intent("d1"), intent("d1", seq, Intent.CLOSE, sensor_time_ns=seq))
+    assert bridge.command_for(4).command == EXTEND
+
+
+def test_override_wins_and_release_returns_to_the_classifier(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"])
+    put(session, keys.intent("d1"), intent("d1", 1, Intent.CLOSE))
+    assert bridge.command_for(1).command == EXTEND
+    put(session, keys.override("d1"), Override(device="d1", seq=1, pressed=True, wall_time_ns=1))
+    bridge.event("override_pressed")
+    assert bridge.command_for(1, source="override").command == RETRACT
+    put(session, keys.intent("d1"), intent("d1", 2, Intent.CLOSE))
+    assert bridge.command_for(2, source="override").command == RETRACT  # the override wins
+    state = bridge.states.expect(lambda s: s.override_pressed, what="override in the state")
+    assert state.command == RETRACT
+    put(session, keys.override("d1"), Override(device="d1", seq=2, pressed=False, wall_time_ns=2))
+    bridge.event("override_released")
+    assert bridge.command_for(2, source="override").command == EXTEND
+    put(session, keys.intent("d1"), intent("d1", 3, Intent.OPEN))
+    assert bridge.command_for(3).command == RETRACT  # classifier control again
+
+
+def test_watchdog_holds_when_intents_stop(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"], "--watchdog-timeout-ms", "100")
+    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN))
+    bridge.command_for(1)
+    hold = bridge.event("watchdog_hold", clock="wall_time")
+    assert hold.severity == "warning"
+    held = bridge.command_for(1, source="watchdog")
+    assert held.command == RETRACT  # the command the classifier resumes from
+    bridge.states.expect(lambda s: s.holding, what="a held motor")
+    put(session, keys.intent("d1"), intent("d1", 2, Intent.RELAX))
+    bridge.event("watchdog_release")
+    assert bridge.command_for(2).command == RETRACT
+
+
+def test_sensor_time_watchdog_and_stale_intents(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    # A long wall-time timeout, so that only sensor time can trigger the hold here.
+    start_bridge(start_service, ["d1"], "--watchdog-timeout-ms", "1000")
+    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, sensor_time_ns=1_000 * MS))
+    bridge.command_for(1)
+    features = FeatureVector(
+        device="d1", seq=1, sensor_time_ns=2_600 * MS, feature_names=["e1"], features=[0.0],
+        model_version=1,
+    )  # fmt: skip
+    put(session, keys.features("d1"), features)
+    bridge.event("watchdog_hold", clock="sensor_time")
+    put(session, keys.intent("d1"), intent("d1", 2, Intent.OPEN, sensor_time_ns=1_100 * MS))
+    bridge.event("rejected", reason="stale_intent")
+    put(session, keys.intent("d1"), intent("d1", 3, Intent.CLOSE, sensor_time_ns=2_600 * MS))
+    assert bridge.command_for(3).command == EXTEND
+    assert [m.seq for m in bridge.commands.seen if m.source == "classifier"] == [1, 3]
+
+
+def test_model_announcements_change_the_accepted_versions(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"])
+    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, version=2))
+    bridge.event("rejected", reason="unknown_model_version")
+    announcement = ModelAnnouncement(
+        device="d1", model_version=2, oracle_updates=1, sensor_time_ns=0, tick=0, model={}
+    )
+    put(session, keys.model("d1"), announcement)
+    accepted = bridge.event("model_accepted")
+    assert accepted.details["accepted_model_versions"] == [1, 2]
+    put(session, keys.intent("d1"), intent("d1", 2, Intent.OPEN, version=2))
+    assert bridge.command_for(2).model_version == 2
+
+
+def test_two_devices_never_mix(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    d1, d2 = Bridge(collect, "d1"), Bridge(collect, "d2")
+    start_bridge(start_service, ["d1", "d2"])
+    for seq in (1, 2, 3):  # the same seq numbers on both: sequences are per device
+        put(session, keys.intent("d1"), intent("d1", seq, Intent.OPEN))
+        put(session, keys.intent("d2"), intent("d2", seq, Intent.CLOSE))
+        assert d1.command_for(seq).command == RETRACT
+        assert d2.command_for(seq).command == EXTEND
+    put(session, keys.override("d1"), Override(device="d1", seq=1, pressed=True, wall_time_ns=1))
+    d1.event("override_pressed")
+    put(session, keys.intent("d2"), b"garbage")
+    d2.event("rejected", reason="not_json")
+    put(session, keys.intent("d2"), intent("d2", 4, Intent.RELAX))
+    assert d2.command_for(4).command == EXTEND  # d1's override does not reach d2
+    d1.states.expect(lambda s: s.position_counts > 500, what="d1 retracting")
+    d2_state = d2.states.expect(lambda s: not s.holding, what="d2 released")
+    assert d2_state.position_counts == pytest.approx(0.0, abs=1.0)
+    assert not d2_state.override_pressed
+    for collector in (d1.commands, d1.states, d1.events, d2.commands, d2.states, d2.events):
+        collector.drain()
+    assert all(m.device == "d1" for m in d1.commands.seen + d1.states.seen + d1.events.seen)
+    assert all(m.device == "d2" for m in d2.commands.seen + d2.states.seen + d2.events.seen)
+    assert not any(e.kind.startswith("override") for e in d2.events.seen)
+    assert not any(e.kind == "rejected" for e in d1.events.seen)
+
+
+def test_a_flood_of_bad_input_is_counted_but_events_are_rate_limited(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"], "--event-interval-s", "0.5")
+    for _ in range(200):
+        put(session, keys.intent("d1"), b"\x00")
+    summary = bridge.event("rejected", reason="not_json", count=200)
+    assert summary.details["suppressed"] >= 1
+    rejections = [e for e in bridge.events.seen if e.kind == "rejected"]
+    assert len(rejections) <= 3
+
+
+def test_bad_settings_exit_with_usage_error(router_endpoint: str) -> None:
+    command = [sys.executable, "-m", "orthosis_services.motor_bridge", "--connect", router_endpoint]
+    missing = subprocess.run(command, capture_output=True, timeout=60, check=False)
+    assert missing.returncode == 2
+    assert b"devices" in missing.stderr
+    invalid = subprocess.run(
+        [*command, "--device", "a/b"], capture_output=True, timeout=60, check=False
+    )
+    assert invalid.returncode == 2
+    assert b"a/b" in invalid.stderr
+
+
+def test_no_router_exits_with_an_error() -> None:
+    command = [
+        sys.executable, "-m", "orthosis_services.motor_bridge", "--device", "d1",
+        "--connect", f"tcp/127.0.0.1:{free_port()}",
+    ]  # fmt: skip
+    result = subprocess.run(command, capture_output=True, timeout=60, check=False)
+    assert result.returncode == 1
+    assert b"cannot open a Zenoh client session" in result.stderr
+
+
+def test_a_starting_bridge_asks_the_model_queryable_for_the_current_version(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    announcement = ModelAnnouncement(
+        device="d1", model_version=3, oracle_updates=2, sensor_time_ns=0, tick=0, model={}
+    )
+    queryable = session.declare_queryable(keys.model("d1"), zenoh.handlers.FifoChannel(8))
+
+    def serve() -> None:  # in a thread of ours, never in a Zenoh callback
+        try:
+            for query in queryable.handler:
+                with query:
+                    query.reply(keys.model("d1"), encode(announcement))
+        except zenoh.ZError:
+            pass
+
+    server = threading.Thread(target=serve, daemon=True)
+    server.start()
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"], "--query-model")
+    accepted = bridge.event("model_accepted")
+    assert accepted.details["accepted_model_versions"] == [1, 3]
+    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, version=3))
+    assert bridge.command_for(1).model_version == 3
+    queryable.undeclare()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
+    server.join(5.0)
