@@ -3,7 +3,7 @@
 The core builds key strings only; it never touches Zenoh. Layout:
 ``orthosis/<device>/sensors/<modality>``, ``.../features``, ``.../learners``, ``.../intent``,
 ``.../motor/command``, ``.../motor/state``, ``.../label``, ``.../model``, ``.../config``,
-``.../override``, ``.../events``; presence as liveliness tokens under ``orthosis/<device>/alive/``.
+``.../override``, ``.../events``, ``.../oracle/status``; presence as liveliness tokens under ``orthosis/<device>/alive/``.
 """
 
 from __future__ import annotations
@@ -71,6 +71,10 @@ def label(device: str) -> str:
 
 def model(device: str) -> str:
     return f"{device_root(device)}/model"
+
+
+def oracle_status(device: str) -> str:
+    return f"{device_root(device)}/oracle/status"
 
 
 def config(device: str) -> str:

@@ -97,6 +97,18 @@ class IntentMessage(SensorMessage):
     oracle_updates: NonNegativeInt = 0
 
 
+class OracleStatus(SensorMessage):
+    """The oracle has processed tick ``seq``; ``model_version`` is its model after that tick.
+
+    Inference waits for this before the next tick (bounded live, unbounded in lockstep), so a
+    model update triggered at tick T is in force from tick T+1, exactly as offline.
+    """
+
+    model_version: NonNegativeInt
+    pooled_samples: NonNegativeInt
+    oracle_updates: NonNegativeInt
+
+
 class MotorCommandMessage(SensorMessage):
     command: MotorCommand
     source: Literal["classifier", "override", "watchdog"]
