@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from orthosis.algorithm_config import Thresholds
+from orthosis.datasets.recording_source import SOURCE_HELP
 from orthosis.errors import OrthosisError
 from orthosis.evaluation import EvaluationRow, evaluate, load_recording, summarise
 from orthosis.methods import METHODS, parse_method
@@ -21,11 +22,17 @@ DEFAULT_TESTS = [LAB_SESSION / f"jx_{name}.csv" for name in ("00", "01", "30", "
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = f"A SOURCE is {SOURCE_HELP}."
     parser.add_argument(
-        "--train", type=Path, help=f"labelled calibration recording (default {DEFAULT_TRAIN})"
+        "--train",
+        type=Path,
+        metavar="SOURCE",
+        help=f"labelled calibration recording (default {DEFAULT_TRAIN})",
     )
-    parser.add_argument("--train-full", type=Path, help="complete-protocol recording for se-full")
-    parser.add_argument("--test", type=Path, nargs="+", help="test recordings")
+    parser.add_argument(
+        "--train-full", type=Path, metavar="SOURCE", help="complete-protocol recording for se-full"
+    )
+    parser.add_argument("--test", type=Path, nargs="+", metavar="SOURCE", help="test recordings")
     parser.add_argument(
         "--methods",
         nargs="+",

@@ -1,11 +1,21 @@
-"""Entry point of the ``orthosis`` console script."""
+"""Entry point of the ``orthosis`` console script: one subcommand per job."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
+from types import ModuleType
 
-from orthosis_services.cli import evaluate_command
+from orthosis_services.cli import evaluate_command, study_command, train_command
+from orthosis_services.launcher import up_command
+
+SUBCOMMANDS: tuple[tuple[str, ModuleType, str], ...] = (
+    ("up", up_command, "start the whole system on one machine: embedded router, simulated subject"),
+    ("evaluate", evaluate_command, "train and evaluate the paper's methods on recordings"),
+    ("train", train_command, "train a method on a labelled recording and write a model file"),
+    ("study", study_command, "run the evaluation protocols on the real data sets"),
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -13,18 +23,17 @@ def build_parser() -> argparse.ArgumentParser:
         prog="orthosis", description="Adaptive intent inferral for a powered hand orthosis."
     )
     commands = parser.add_subparsers(dest="command", required=True)
-    evaluate = commands.add_parser(
-        "evaluate", help="train and evaluate the paper's methods on recordings"
-    )
-    evaluate_command.add_arguments(evaluate)
-    evaluate.set_defaults(handler=evaluate_command.run)
+    for name, module, summary in SUBCOMMANDS:
+        sub = commands.add_parser(name, help=summary, description=summary)
+        module.add_arguments(sub)
+        sub.set_defaults(handler=module.run)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    code: int = args.handler(args)
-    return code
+    handler: Callable[[argparse.Namespace], int] = args.handler
+    return handler(args)
 
 
 if __name__ == "__main__":

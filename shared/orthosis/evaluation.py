@@ -12,7 +12,7 @@ import numpy as np
 
 from orthosis.algorithm_config import Thresholds
 from orthosis.batch import StreamResult, run_stream
-from orthosis.datasets.roam_csv import load_roam_csv
+from orthosis.datasets.recording_source import load_source
 from orthosis.errors import InvalidInputError
 from orthosis.methods import METHODS, train
 from orthosis.metrics import motor_command_accuracy, rank_sum_greater
@@ -31,11 +31,10 @@ class EvaluationRow:
     ticks: int
 
 
-def load_recording(path: Path) -> Recording:
-    """Read a recording by its file type (the lab's CSV log format for now)."""
-    if path.suffix.lower() == ".csv":
-        return load_roam_csv(path)
-    raise InvalidInputError(f"{path}: unsupported recording type {path.suffix!r} (expected .csv)")
+def load_recording(source: str | Path) -> Recording:
+    """Read a recording source: a lab CSV, a MyoDisCo or a Côté-Allard session folder, with
+    optional ``#reps=`` / ``#cycles=`` / ``#seconds=`` selectors (``SOURCE_HELP``)."""
+    return load_source(source)
 
 
 def align_to_model(model: Model, recording: Recording) -> Recording:

@@ -3,7 +3,8 @@
 The core builds key strings only; it never touches Zenoh. Layout:
 ``orthosis/<device>/sensors/<modality>``, ``.../features``, ``.../learners``, ``.../intent``,
 ``.../motor/command``, ``.../motor/state``, ``.../label``, ``.../model``, ``.../config``,
-``.../override``, ``.../events``, ``.../oracle/status``; presence as liveliness tokens under ``orthosis/<device>/alive/``.
+``.../override``, ``.../events``, ``.../oracle/status``; presence as liveliness tokens
+under ``orthosis/<device>/alive/``.
 """
 
 from __future__ import annotations

@@ -1,0 +1,236 @@
+"""``orthosis study real``: the real-data study of issue 4 (``orthosis.real_data_study``) as
+Markdown tables on stdout, optionally also written as a Markdown report and a JSON document."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from orthosis.errors import OrthosisError
+from orthosis.real_data_study import (
+    DATASETS,
+    REFERENCES,
+    Protocol,
+    StudyResult,
+    StudyRow,
+    Summary,
+    run_study,
+    summarise_rows,
+)
+
+DATA_ROOT = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+METHOD_ORDER = ("se-full", "se-partial", "sm-partial", "dssm-partial", *REFERENCES)
+PROTOCOL_TITLES = {
+    "lab-short": "Lab recordings, calibrated on jx_02_short (se-full skipped: no larger "
+    "labelled portion outside the tests)",
+    "lab-30s": "Lab recordings, calibrated on the first 30 s of jx_00 (se-full: its first 70 s)",
+    "myodisco": "MyoDisCo, calibrated on day 1 reps 0-2 (se-full: day 1 reps 0-9)",
+    "cote-allard": "Côté-Allard, calibrated on cycle 0 of training0 (se-full: all of training0)",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    studies = parser.add_subparsers(dest="study", required=True, metavar="STUDY")
+    real = studies.add_parser(
+        "real",
+        help="the four methods, two within-session ceilings and an always-extend baseline on "
+        "the lab recordings, MyoDisCo and Côté-Allard",
+    )
+    real.add_argument(
+        "--data",
+        type=Path,
+        default=DATA_ROOT,
+        metavar="DIR",
+        help=f"data folder holding roam-orthosis/, myodisco/, myoarmband/ (default {DATA_ROOT})",
+    )
+    real.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=[0, 1, 2],
+        metavar="N",
+        help="ensemble seeds of sm-/dssm-partial and ceiling-sm (default 0 1 2)",
+    )
+    real.add_argument(
+        "--datasets",
+        nargs="+",
+        choices=DATASETS,
+        default=list(DATASETS),
+        metavar="NAME",
+        help="data sets to run: lab, myodisco, myoarmband (Côté-Allard); default all",
+    )
+    real.add_argument(
+        "--subjects", nargs="+", metavar="NAME", help="only these subjects (e.g. jx S1 Male0)"
+    )
+    real.add_argument(
+        "--json", type=Path, dest="json_path", metavar="PATH", help="write every result as JSON"
+    )
+    real.add_argument("--markdown", type=Path, metavar="PATH", help="write the Markdown report")
+
+
+def run(args: argparse.Namespace) -> int:
+    """0 when the study ran (data sets without data are skipped with a message), 1 on bad
+    data, 2 when no data set was found at all."""
+
+    def progress(protocol: Protocol) -> None:
+        print(f"running {protocol.name} {protocol.subject}", file=sys.stderr, flush=True)
+
+    for output in (args.markdown, args.json_path):
+        if output is not None and not output.parent.is_dir():
+            print(f"orthosis study real: cannot write {output}: no such folder", file=sys.stderr)
+            return 1
+    try:
+        result = run_study(
+            args.data,
+            args.seeds,
+            datasets=args.datasets,
+            subjects=args.subjects,
+            progress=progress,
+        )
+    except OrthosisError as error:
+        print(f"orthosis study real: {error}", file=sys.stderr)
+        return 1
+    for message in result.skipped:
+        print(f"note: {message}", file=sys.stderr)
+    if not result.rows:
+        print(f"orthosis study real: no data found under {args.data}", file=sys.stderr)
+        return 2
+    report = markdown_report(result, _command(args))
+    print(report)
+    try:
+        if args.markdown is not None:
+            _write_atomically(args.markdown, report + "\n")
+        if args.json_path is not None:
+            _write_atomically(args.json_path, json.dumps(json_document(result), indent=2) + "\n")
+    except OSError as error:
+        print(
+            f"orthosis study real: cannot write {error.filename}: {error.strerror}", file=sys.stderr
+        )
+        return 1
+    return 0
+
+
+def _command(args: argparse.Namespace) -> str:
+    parts = ["uv run orthosis study real", "--seeds", *map(str, args.seeds)]
+    if list(args.datasets) != list(DATASETS):
+        parts += ["--datasets", *args.datasets]
+    if args.subjects:
+        parts += ["--subjects", *args.subjects]
+    return " ".join(parts)
+
+
+def markdown_report(result: StudyResult, command: str) -> str:
+    """Per protocol: every (subject, session), the summary, and per-subject / per-session
+    means where there are several subjects."""
+    seeds = ", ".join(map(str, result.seeds))
+    lines = [
+        f"Command: `{command}`. Motor-command accuracy; sm-/dssm-partial and ceiling-sm are "
+        f"means over seeds {seeds}. Ceilings are trained on the first half of each test "
+        "recording and scored on its second half.",
+    ]
+    lines += [f"Skipped: {message}." for message in result.skipped]
+    for protocol in dict.fromkeys(row.protocol for row in result.rows):
+        rows = [row for row in result.rows if row.protocol == protocol]
+        lines += ["", f"### {PROTOCOL_TITLES.get(protocol, protocol)}", ""]
+        lines += ["Per test session:", "", *_session_table(rows)]
+        lines += ["", "Over all of them:", "", *_summary_table(summarise_rows(rows))]
+        subjects = list(dict.fromkeys(row.subject for row in rows))
+        if len(subjects) > 1:
+            lines += ["", "Per subject, mean ± std over its sessions:", ""]
+            lines += _grouped_table(rows, "subject", subjects)
+            sessions = list(dict.fromkeys(row.session for row in rows))
+            lines += ["", "Per session, mean ± std over the subjects:", ""]
+            lines += _grouped_table(rows, "session", sessions)
+    return "\n".join(lines)
+
+
+def _methods(rows: Sequence[StudyRow]) -> list[str]:
+    present = {row.method for row in rows}
+    return [method for method in METHOD_ORDER if method in present]
+
+
+def _table(header: Sequence[str], body: Sequence[Sequence[str]]) -> list[str]:
+    return [
+        "| " + " | ".join(header) + " |",
+        "| " + " | ".join("---" for _ in header) + " |",
+        *("| " + " | ".join(line) + " |" for line in body),
+    ]
+
+
+def _session_table(rows: Sequence[StudyRow]) -> list[str]:
+    methods = _methods(rows)
+    header = ["subject", "session", *methods, "dssm updates", "dssm recall open / close"]
+    body = []
+    for key in dict.fromkeys((row.subject, row.session) for row in rows):
+        cells = {row.method: row for row in rows if (row.subject, row.session) == key}
+        dssm = cells["dssm-partial"]
+        body.append(
+            [
+                *key,
+                *(f"{cells[m].accuracy:.3f}" if m in cells else "—" for m in methods),
+                f"{dssm.oracle_updates:.1f}",
+                f"{dssm.intent_recall[1]:.2f} / {dssm.intent_recall[2]:.2f}",
+            ]
+        )
+    return _table(header, body)
+
+
+def _summary_table(summaries: Sequence[Summary]) -> list[str]:
+    order = {method: i for i, method in enumerate(METHOD_ORDER)}
+    body = [
+        [
+            s.method,
+            f"{s.mean:.3f} ± {s.std:.3f}",
+            f"{s.second_half_mean:.3f}",
+            "—" if math.isnan(s.p_value_vs_reference) else f"{s.p_value_vs_reference:.3g}",
+            str(s.count),
+        ]
+        for s in sorted(summaries, key=lambda s: order.get(s.method, len(order)))
+    ]
+    header = ["method", "mean ± std", "2nd-half mean", "p (dssm-partial >)", "n"]
+    return _table(header, body)
+
+
+def _grouped_table(rows: Sequence[StudyRow], field: str, groups: Sequence[str]) -> list[str]:
+    """Mean ± std per method over the rows of each subject (or each session)."""
+    methods = _methods(rows)
+    body = []
+    for group in groups:
+        chosen = [row for row in rows if getattr(row, field) == group]
+        summaries = {s.method: s for s in summarise_rows(chosen)}
+        body.append(
+            [group, *(f"{summaries[m].mean:.3f} ± {summaries[m].std:.3f}" for m in methods)]
+        )
+    return _table([field, *methods], body)
+
+
+def json_document(result: StudyResult) -> dict[str, object]:
+    protocols = list(dict.fromkeys(row.protocol for row in result.rows))
+    return {
+        "seeds": list(result.seeds),
+        "skipped": list(result.skipped),
+        "results": [dataclasses.asdict(row) for row in result.rows],
+        "summary": {
+            protocol: [
+                {
+                    **dataclasses.asdict(s),
+                    "p_value_vs_reference": None
+                    if math.isnan(s.p_value_vs_reference)
+                    else s.p_value_vs_reference,
+                }
+                for s in summarise_rows([row for row in result.rows if row.protocol == protocol])
+            ]
+            for protocol in protocols
+        },
+    }
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    temporary = path.with_suffix(path.suffix + ".tmp")
+    temporary.write_text(text)
+    temporary.replace(path)

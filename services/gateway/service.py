@@ -1,0 +1,295 @@
+"""The gateway service: one thread per device streams its source onto the bus — one topic
+per modality, each with its own seq from 0, the source's sensor time, labels when the source
+has them — paced as configured; the end of a finite source is announced as an event."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections.abc import Mapping
+from typing import Any, Literal
+
+import zenoh
+
+from orthosis import keys
+from orthosis.keys import Modality
+from orthosis.messages import (
+    EmgSample,
+    Event,
+    JointAngleSample,
+    LabelSample,
+    MotorCommandMessage,
+    MotorPositionSample,
+    PressureSample,
+    SensorMessage,
+)
+from orthosis_services.bus import (
+    Delivery,
+    EventPublisher,
+    Inbox,
+    Presence,
+    PresenceTimeoutError,
+    RejectionReporter,
+    SequenceGuard,
+    SequenceViolation,
+    ServiceError,
+    TypedPublisher,
+    wait_for_presence,
+)
+from orthosis_services.gateway.pacing import AsapPacer, LockstepGate, RealtimePacer, completed_tick
+from orthosis_services.gateway.settings import GatewaySettings
+from orthosis_services.gateway.sources import (
+    EmgReading,
+    Reading,
+    ScalarReading,
+    SensorSource,
+)
+
+logger = logging.getLogger(__name__)
+
+SERVICE = "gateway"
+Outcome = Literal["running", "finished", "stopped", "failed"]
+
+
+class _AnySeq(SequenceGuard):
+    """Motor commands repeat a seq by design (a watchdog hold carries the last intent's), and
+    lockstep only needs the highest seq seen: nothing to reject here."""
+
+    def check(
+        self, stream: str, seq: int, sensor_time_ns: int | None, received_ns: int
+    ) -> SequenceViolation | None:
+        return None
+
+
+class _Report:
+    """A source's ``SourceReport``: problems become counted, rate-limited rejections of the
+    source's topic, notices become info events."""
+
+    def __init__(self, device: str, reporter: RejectionReporter, publish: EventPublisher) -> None:
+        self._device, self._reporter, self._publish = device, reporter, publish
+
+    def problem(self, reason: str, text: str, *, count: int = 1) -> None:
+        self._reporter.reject(self._device, "source", reason, text, count=count)
+
+    def notice(self, kind: str, text: str) -> None:
+        logger.info("%s: %s: %s", self._device, kind, text)
+        self._publish(_event(self._device, kind, "info", text))
+
+
+def _event(
+    device: str, kind: str, severity: Literal["info", "warning", "error"], text: str, **details: Any
+) -> Event:
+    return Event(
+        device=device, service=SERVICE, kind=kind, severity=severity, text=text,
+        wall_time_ns=time.time_ns(), details=details,
+    )  # fmt: skip
+
+
+class DeviceStreamer:
+    """Publishes one device's source; ``run`` is the body of the device's thread."""
+
+    _SCALAR_SCHEMAS: Mapping[Modality, type[SensorMessage]] = {
+        Modality.MOTOR: MotorPositionSample,
+        Modality.IMU: JointAngleSample,
+        Modality.PRESSURE: PressureSample,
+    }
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        device: str,
+        source: SensorSource,
+        settings: GatewaySettings,
+    ) -> None:
+        self.device = device
+        self.source = source
+        self.settings = settings
+        self.outcome: Outcome = "running"
+        self.counts: dict[str, int] = {}
+        self._publish_event = EventPublisher(session)
+        self.reporter = RejectionReporter(
+            SERVICE, self._publish_event, min_interval_s=settings.event_interval_s
+        )
+        self._report = _Report(device, self.reporter, self._publish_event)
+        stream = Delivery.DATA_STREAM
+        self._emg = TypedPublisher(session, keys.sensor(device, Modality.EMG), EmgSample, stream)
+        self._scalars: dict[Modality, TypedPublisher[Any]] = {
+            modality: TypedPublisher(session, keys.sensor(device, modality), schema, stream)
+            for modality, schema in self._SCALAR_SCHEMAS.items()
+        }
+        self._labels = TypedPublisher(session, keys.label(device), LabelSample, stream)
+        self._inbox: Inbox | None = None
+        self._gate: LockstepGate | None = None
+        if settings.pacing == "lockstep" and not source.live:
+            self._inbox = Inbox(session, self.reporter, sequence=_AnySeq())
+            self._gate = LockstepGate(self._inbox.dispatch, settings.lockstep_timeout_s)
+            gate = self._gate
+            self._inbox.subscribe(
+                keys.motor_command(device),
+                MotorCommandMessage,
+                lambda received: gate.seen(received.message.seq),
+            )
+        self._pacer = (
+            RealtimePacer(settings.speed)
+            if settings.pacing == "realtime" and not source.live
+            else AsapPacer()
+        )
+
+    def close(self) -> None:
+        if self._inbox is not None:
+            self._inbox.close()
+        self._emg.close()
+        self._labels.close()
+        for publisher in self._scalars.values():
+            publisher.close()
+
+    def run(self, stop: threading.Event) -> None:
+        try:
+            self.outcome = self._stream(stop)
+        except Exception as error:
+            # A source that breaks (a port unplugged mid-read) stops this device only.
+            logger.exception("%s: source %s failed", self.device, self.source.description)
+            self._publish_event(
+                _event(self.device, "source_failed", "error", f"{self.source.description}: {error}")
+            )
+            self.outcome = "failed"
+        self.reporter.flush()
+
+    def _stream(self, stop: threading.Event) -> Outcome:
+        logger.info("%s: streaming %s", self.device, self.source.description)
+        last_time_ns: int | None = None
+        for reading in self.source.readings(stop, self._report):
+            if not self._pacer.wait_until_due(reading.sensor_time_ns, stop):
+                return "stopped"
+            self._publish(reading)
+            last_time_ns = reading.sensor_time_ns
+            if isinstance(reading, EmgReading):
+                self.reporter.flush()
+                if self._gate is not None and self._gate.needs_wait(reading.sensor_time_ns):
+                    outcome = self._lockstep(completed_tick(reading.sensor_time_ns), stop)
+                    if outcome != "running":
+                        return outcome
+        if stop.is_set():
+            return "stopped"
+        text = f"{self.source.description} finished after {sum(self.counts.values())} samples"
+        logger.info("%s: %s", self.device, text)
+        self._publish_event(
+            _event(self.device, "source_finished", "info", text, samples=dict(self.counts),
+                   last_sensor_time_ns=last_time_ns)
+        )  # fmt: skip
+        return "finished"
+
+    def _lockstep(self, tick: int, stop: threading.Event) -> Outcome:
+        assert self._gate is not None
+        arrived = self._gate.wait_for(tick, stop)
+        if arrived is None:
+            return "stopped"
+        if not arrived:
+            text = (
+                f"no motor command with seq >= {tick} within {self._gate.timeout_s:g} s: "
+                "stopping the lockstep replay (is the pipeline running, and does the model "
+                "get every modality it needs?)"
+            )
+            logger.error("%s: %s", self.device, text)
+            self._publish_event(
+                _event(self.device, "lockstep_timeout", "error", text, tick=tick,
+                       timeout_s=self._gate.timeout_s)
+            )  # fmt: skip
+            return "failed"
+        return "running"
+
+    def _publish(self, reading: Reading) -> None:
+        device, time_ns = self.device, reading.sensor_time_ns
+        if isinstance(reading, EmgReading):
+            seq = self._next_seq("emg")
+            self._emg.put(
+                EmgSample(device=device, seq=seq, sensor_time_ns=time_ns, kind=reading.kind,
+                          emg=list(reading.emg))
+            )  # fmt: skip
+        elif isinstance(reading, ScalarReading):
+            seq = self._next_seq(reading.modality.value)
+            self._scalars[reading.modality].put(_scalar_message(device, seq, reading))
+        else:
+            seq = self._next_seq("label")
+            self._labels.put(
+                LabelSample(device=device, seq=seq, sensor_time_ns=time_ns, intent=reading.intent)
+            )
+
+    def _next_seq(self, topic: str) -> int:
+        seq = self.counts.get(topic, 0)
+        self.counts[topic] = seq + 1
+        return seq
+
+
+def _scalar_message(device: str, seq: int, reading: ScalarReading) -> SensorMessage:
+    common: dict[str, Any] = {
+        "device": device,
+        "seq": seq,
+        "sensor_time_ns": reading.sensor_time_ns,
+    }
+    if reading.modality == Modality.MOTOR:
+        return MotorPositionSample(**common, motor_position_counts=reading.value)
+    if reading.modality == Modality.IMU:
+        return JointAngleSample(**common, joint_angle_rad=reading.value)
+    return PressureSample(**common, pressure_n=reading.value)
+
+
+class Gateway:
+    """The service. Receives an open session and one source per device."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        settings: GatewaySettings,
+        sources: Mapping[str, SensorSource],
+    ) -> None:
+        missing = [device for device in settings.devices if device not in sources]
+        if missing:
+            raise ServiceError(f"no source for devices {missing}")
+        self._session = session
+        self._settings = settings
+        self._sources = sources
+
+    def serve(self, stop: threading.Event) -> None:
+        settings = self._settings
+        with contextlib.ExitStack() as stack:
+            streamers = []
+            for device in settings.devices:
+                streamer = DeviceStreamer(self._session, device, self._sources[device], settings)
+                stack.callback(streamer.close)
+                streamers.append(streamer)
+            stack.enter_context(Presence(self._session, SERVICE, settings.devices))
+            logger.info("%s ready for devices %s", SERVICE, ", ".join(settings.devices))
+            if not self._await_services(stop):
+                return
+            threads = [
+                threading.Thread(target=s.run, args=(stop,), name=f"gateway {s.device}")
+                for s in streamers
+            ]
+            for thread in threads:
+                thread.start()
+            for thread in threads:  # each one returns soon after ``stop`` is set
+                while thread.is_alive():
+                    thread.join(0.1)
+            failed = [s.device for s in streamers if s.outcome == "failed"]
+            if settings.linger and not stop.is_set():
+                logger.info("sources ended; lingering until stopped")
+                stop.wait()
+        if failed:
+            raise ServiceError(f"streaming failed for devices {', '.join(failed)}")
+
+    def _await_services(self, stop: threading.Event) -> bool:
+        """Wait (until stopped) for the ``--wait-for`` services of every device."""
+        wanted = [keys.alive(d, s) for d in self._settings.devices for s in self._settings.wait_for]
+        if not wanted:
+            return True
+        logger.info("waiting for %s", ", ".join(wanted))
+        while not stop.is_set():
+            try:
+                wait_for_presence(self._session, wanted, timeout_s=1.0)
+                return True
+            except PresenceTimeoutError:
+                continue
+        return False

@@ -1,0 +1,244 @@
+"""Inference for one device: its model, config, ``InferenceState``, oracle barrier, pending
+ticks and publishers. Handlers run in the service's worker thread; ticks are processed only
+in ``advance``, so model and config changes always fall between two ticks."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any, Literal
+
+import numpy as np
+import zenoh
+
+from orthosis import keys
+from orthosis.algorithm_config import AlgorithmConfig
+from orthosis.errors import InvalidInputError
+from orthosis.messages import (
+    DeviceConfig,
+    Event,
+    FeatureVector,
+    IntentMessage,
+    LearnerOutputs,
+    ModelAnnouncement,
+    OracleStatus,
+)
+from orthosis.model_file import Model
+from orthosis.streaming import InferenceState
+from orthosis_services.bus import Delivery, InputRejectedError, Received, TypedPublisher
+from orthosis_services.bus.model_source import (
+    ModelQueryable,
+    announcement_of,
+    incompatibility,
+    model_of,
+)
+from orthosis_services.inference.oracle_barrier import OracleBarrier, Verdict
+
+logger = logging.getLogger(__name__)
+
+SERVICE = "inference"
+MAX_PENDING_TICKS = 1024
+
+Severity = Literal["info", "warning", "error"]
+
+
+def effective_algorithm(model: Model, config: DeviceConfig | None) -> AlgorithmConfig:
+    """The model's own settings (config version 0), with a config's thresholds and oracle
+    settings in place of the model's when one was applied."""
+    algorithm = model.document.algorithm
+    if config is None:
+        return algorithm
+    return algorithm.model_copy(update={"thresholds": config.thresholds, "oracle": config.oracle})
+
+
+class DeviceInference:
+    """Everything of one device. ``advance`` processes the ticks the barrier lets through."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        device: str,
+        model: Model,
+        barrier: OracleBarrier,
+        publish_event: Callable[[Event], None],
+    ) -> None:
+        self.device = device
+        self.model = model
+        self.config: DeviceConfig | None = None
+        self.algorithm = effective_algorithm(model, None)
+        self.state = InferenceState(model.ensemble, self.algorithm)
+        self.barrier = barrier
+        self.pending: deque[FeatureVector] = deque()
+        self.wants_model = False  # the worker starts a model query when set
+        self._publish_event = publish_event
+        self._learners = TypedPublisher(
+            session, keys.learners(device), LearnerOutputs, Delivery.DATA_STREAM
+        )
+        self._intents = TypedPublisher(
+            session, keys.intent(device), IntentMessage, Delivery.CONTROL_STREAM
+        )
+        self._queryable = ModelQueryable(session, device, announcement_of(model, device))
+
+    @property
+    def config_version(self) -> int:
+        return 0 if self.config is None else self.config.config_version
+
+    def close(self) -> None:
+        self._queryable.close()
+        self._learners.close()
+        self._intents.close()
+
+    # --- handlers (worker thread) -----------------------------------------------------------
+
+    def on_features(self, received: Received[FeatureVector]) -> None:
+        message = received.message
+        expected = self.model.feature_names
+        if len(message.features) != len(expected):
+            raise InputRejectedError(
+                "wrong_length",
+                f"seq {message.seq}: {len(message.features)} features, the model of version "
+                f"{self.model.version} takes {len(expected)} ({', '.join(expected)})",
+            )
+        if tuple(message.feature_names) != expected:
+            raise InputRejectedError(
+                "wrong_feature_names",
+                f"seq {message.seq}: feature_names {message.feature_names} differ from the "
+                f"model's {list(expected)}",
+            )
+        if len(self.pending) >= MAX_PENDING_TICKS:
+            raise InputRejectedError(
+                "backlog_full",
+                f"seq {message.seq}: {len(self.pending)} ticks already wait for the oracle",
+            )
+        self.pending.append(message)
+
+    def on_status(self, received: Received[OracleStatus]) -> None:
+        self.barrier.status(received.message.seq, received.message.model_version)
+
+    def on_model(self, received: Received[ModelAnnouncement]) -> None:
+        announcement = received.message
+        if announcement.model_version <= self.model.version:
+            return  # our own version, or an older one answered by a lagging queryable
+        try:
+            model = model_of(announcement)
+        except InvalidInputError as error:
+            raise InputRejectedError("invalid_model", str(error)) from None
+        reason = incompatibility(self.model, model)
+        if reason is not None:
+            raise InputRejectedError(
+                "incompatible_model", f"model version {model.version}: {reason}"
+            )
+        self.adopt(model, announcement)
+        self.event(
+            "model_adopted",
+            "info",
+            f"model version {model.version} in force from the next tick "
+            f"({model.document.oracle_updates} oracle update(s))",
+            model_version=model.version,
+            oracle_updates=model.document.oracle_updates,
+            tick=announcement.tick,
+        )
+
+    def adopt(self, model: Model, announcement: ModelAnnouncement) -> None:
+        """Switch to a newer, compatible ``model`` between ticks (checked by the caller)."""
+        self.state.adopt(model.ensemble)
+        self.model = model
+        self.algorithm = effective_algorithm(model, self.config)
+        self._queryable.update(announcement)
+
+    def on_config(self, received: Received[DeviceConfig]) -> None:
+        config = received.message
+        if config.config_version == self.config_version:
+            return  # the same config again (a query reply and a put of it, say)
+        if config.config_version < self.config_version:
+            raise InputRejectedError(
+                "stale_config_version",
+                f"config_version {config.config_version} is older than the applied "
+                f"{self.config_version}",
+            )
+        self.config = config
+        self.algorithm = effective_algorithm(self.model, config)
+        self.event(
+            "config_applied",
+            "info",
+            f"config version {config.config_version} in force from the next tick",
+            config_version=config.config_version,
+            thresholds=config.thresholds.model_dump(),
+            oracle=config.oracle.model_dump(),
+        )
+
+    # --- ticks --------------------------------------------------------------------------------
+
+    def advance(self, now_ns: int) -> None:
+        """Process every pending tick the oracle barrier lets through, in order."""
+        while self.pending:
+            verdict = self.barrier.check(now_ns, self.model.version)
+            self._report(verdict)
+            if not verdict.proceed:
+                return
+            self._step(self.pending.popleft())
+
+    def deadline_ns(self) -> int | None:
+        return self.barrier.deadline_ns() if self.pending else None
+
+    def _step(self, message: FeatureVector) -> None:
+        features = np.asarray(message.features, dtype=np.float64)
+        output = self.state.step(features, self.algorithm)
+        common: dict[str, Any] = {
+            "device": self.device,
+            "seq": message.seq,
+            "sensor_time_ns": message.sensor_time_ns,
+            "model_version": self.model.version,
+            "config_version": self.config_version,
+        }
+        # Learner outputs first: the oracle starts on them while the intent travels on.
+        self._learners.put(
+            LearnerOutputs(
+                **common,
+                features=message.features,
+                filtered_probabilities=output.filtered.tolist(),
+                entropies=output.entropies.tolist(),
+            )
+        )
+        self._intents.put(
+            IntentMessage(
+                **common,
+                intent=output.intent,
+                ensemble_probabilities=output.ensemble.tolist(),
+                oracle_updates=self.model.document.oracle_updates,
+            )
+        )
+        self.barrier.processed(message.seq)
+
+    def _report(self, verdict: Verdict) -> None:
+        if verdict.fetch_model:
+            self.wants_model = True
+        for event in verdict.events:
+            self.event(event.kind, event.severity, event.text, **event.details)
+
+    def event(self, kind: str, severity: Severity, text: str, **details: Any) -> None:
+        log = logger.warning if severity != "info" else logger.info
+        log("%s: %s: %s", self.device, kind, text)
+        self._publish_event(
+            Event(
+                device=self.device,
+                service=SERVICE,
+                kind=kind,
+                severity=severity,
+                text=text,
+                wall_time_ns=time.time_ns(),
+                details=details,
+            )
+        )
+
+
+def barrier_for(model: Model, *, oracle_wait_ms: float, lockstep: bool) -> OracleBarrier:
+    """The barrier of a device running ``model``: off for static models."""
+    return OracleBarrier(
+        enabled=model.document.algorithm.adapt,
+        wait_ns=None if lockstep else math.ceil(oracle_wait_ms * 1e6),
+        warn_after_ns=1_000_000_000,
+    )

@@ -1,0 +1,118 @@
+"""What ``orthosis up`` runs: each service's command line, the liveliness tokens that say it
+is ready, when it starts and when it stops relative to the others."""
+
+from __future__ import annotations
+
+import re
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from orthosis import keys
+from orthosis_services.launcher.process_group import ChildSpec
+
+# In pipeline order. The names are the packages (``orthosis_services.<name>``) and the
+# services' liveliness names (``keys.alive(device, <name>)``), per docs/pipeline-contract.md.
+SERVICES: tuple[str, ...] = (
+    "gateway",
+    "standardiser",
+    "inference",
+    "oracle",
+    "motor_bridge",
+    "recorder",
+)
+MODEL_USERS = frozenset({"standardiser", "inference", "oracle"})
+
+# The source starts last, once everything downstream listens, so the first tick is not lost
+# (the recorder sees it too); it stops first, so the others drain in order. The motor bridge
+# outlives the classifier (its watchdog holds the motor), the recorder outlives everyone.
+_START_WAVE = {"gateway": 1}
+_STOP_PHASE = {"gateway": 0, "standardiser": 1, "inference": 1, "oracle": 1, "motor_bridge": 2}
+_LAST_STOP_PHASE = 3
+
+_WILDCARD_HOST = re.compile(r"^(?P<proto>[a-z0-9]+)/(?P<host>0\.0\.0\.0|\[::\])(?P<rest>:.*)$")
+
+
+@dataclass(frozen=True)
+class PlanInputs:
+    """Everything the services' command lines depend on."""
+
+    devices: tuple[str, ...]
+    seed: int
+    connect: str
+    model_path: Path | None
+    model_version: int
+    recordings_dir: Path
+    log_dir: Path
+
+
+@dataclass(frozen=True)
+class PlannedService:
+    name: str
+    spec: ChildSpec
+    start_wave: int
+    ready_keys: tuple[str, ...]
+
+
+def connect_endpoint(listen: str) -> str:
+    """Where the children reach a router listening on ``listen``: a wildcard address
+    (``0.0.0.0``, ``[::]``) accepts on every interface but cannot be dialled portably."""
+    match = _WILDCARD_HOST.match(listen)
+    if match is None:
+        return listen
+    loopback = "127.0.0.1" if match["host"] == "0.0.0.0" else "[::1]"
+    return f"{match['proto']}/{loopback}{match['rest']}"
+
+
+def parse_services(text: str) -> tuple[str, ...]:
+    """``"motor_bridge,recorder"`` → the names in pipeline order; ``ValueError`` for unknown
+    names (``-`` is accepted for ``_``: ``motor-bridge``)."""
+    wanted = {part.strip().replace("-", "_") for part in text.split(",") if part.strip()}
+    unknown = sorted(wanted - set(SERVICES))
+    if unknown:
+        raise ValueError(f"unknown service(s) {', '.join(unknown)}; known: {', '.join(SERVICES)}")
+    if not wanted:
+        raise ValueError("no service named")
+    return tuple(name for name in SERVICES if name in wanted)
+
+
+def service_arguments(name: str, inputs: PlanInputs) -> list[str]:
+    """The service's own arguments (after the shared ``--mode/--connect/--device``)."""
+    if name == "gateway":
+        return ["--source", "simulated", "--seed", str(inputs.seed), "--pacing", "realtime"]
+    if name in MODEL_USERS:
+        if inputs.model_path is None:
+            raise ValueError(f"{name} needs a model")
+        return ["--model", str(inputs.model_path)]
+    if name == "motor_bridge":
+        return ["--model-version", str(inputs.model_version)]
+    if name == "recorder":
+        return ["--directory", str(inputs.recordings_dir)]
+    raise ValueError(f"unknown service {name!r}")
+
+
+def plan(services: Sequence[str], inputs: PlanInputs) -> list[PlannedService]:
+    planned = []
+    for name in services:
+        argv = (
+            sys.executable, "-m", f"orthosis_services.{name}",
+            # Explicitly a client of our router, whatever ORTHOSIS_ZENOH_* the shell exports.
+            "--mode", "client", "--connect", inputs.connect,
+            *[argument for device in inputs.devices for argument in ("--device", device)],
+            *service_arguments(name, inputs),
+        )  # fmt: skip
+        planned.append(
+            PlannedService(
+                name=name,
+                spec=ChildSpec(
+                    name=name,
+                    argv=argv,
+                    log_path=inputs.log_dir / f"{name}.log",
+                    stop_phase=_STOP_PHASE.get(name, _LAST_STOP_PHASE),
+                ),
+                start_wave=_START_WAVE.get(name, 0),
+                ready_keys=tuple(keys.alive(device, name) for device in inputs.devices),
+            )
+        )
+    return planned

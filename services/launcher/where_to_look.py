@@ -1,0 +1,64 @@
+"""What ``orthosis up`` prints once everything is ready: the endpoint, the key expressions,
+a one-line subscriber to copy, the model, the recordings and the logs."""
+
+from __future__ import annotations
+
+import shlex
+
+from orthosis import keys
+from orthosis_services.launcher.default_model import ProvidedModel
+from orthosis_services.launcher.options import LaunchOptions
+from orthosis_services.launcher.service_plan import PlannedService, connect_endpoint
+from orthosis_services.launcher.state_dir import StateLayout
+
+_TOPICS = (
+    "sensors/{emg,imu,pressure,motor}", "label", "features", "learners", "intent",
+    "oracle/status", "model", "config", "motor/command", "motor/state", "override", "events",
+)  # fmt: skip
+
+
+def subscriber_snippet(endpoint: str, key_expr: str) -> str:
+    """A shell command running a zenoh-python one-liner that prints every sample on
+    ``key_expr``. The config is a Python dict rendered with ``str``: JSON5 accepts its single
+    quotes, so the code needs none of its own and fits in one pair of shell quotes."""
+    config = f'dict(mode="client", connect=dict(endpoints=["{endpoint}"]))'
+    code = (
+        f"import zenoh; s = zenoh.open(zenoh.Config.from_json5(str({config}))); "
+        # A named subscriber: a temporary one would be undeclared at once.
+        f'sub = s.declare_subscriber("{key_expr}"); '
+        "[print(x.key_expr, x.payload.to_string()) for x in sub]"
+    )
+    return f"python3 -u -c {shlex.quote(code)}"
+
+
+def where_to_look(
+    options: LaunchOptions,
+    services: list[PlannedService],
+    layout: StateLayout,
+    model: ProvidedModel | None,
+    recording: str | None,
+) -> str:
+    endpoint = connect_endpoint(options.listen[0])
+    first = options.devices[0]
+    lines = [
+        f"orthosis is up: {', '.join(s.name for s in services)} "
+        f"for device(s) {', '.join(options.devices)}",
+        f"  router      {', '.join(options.listen)} (connect any Zenoh client to {endpoint})",
+    ]
+    for device in options.devices:
+        lines.append(
+            f"  keys        {keys.everything(device)}  (presence: {keys.alive(device, '*')})"
+        )
+    lines.append(f"  topics      {', '.join(_TOPICS)}")
+    if model is not None:
+        lines.append(f"  model       {model.path} (version {model.version}, {model.origin})")
+    if recording is not None:
+        lines.append(f"  recording   {recording}")
+    elif any(s.name == "recorder" for s in services):
+        lines.append(f"  recordings  {layout.recordings}/")
+    lines += [
+        f"  logs        {layout.run_logs}/<service>.log",
+        f"  watch       {subscriber_snippet(endpoint, keys.intent(first))}",
+        "Ctrl-C (or SIGTERM) stops everything.",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,245 @@
+"""The oracle / updater of one device: its current model, config and ``OracleState``, the
+announcement of every new model version and one ``OracleStatus`` per processed tick. All of
+it runs in the service's worker thread."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from typing import Any, Literal
+
+import numpy as np
+import zenoh
+
+from orthosis import keys
+from orthosis.algorithm_config import OracleSettings
+from orthosis.ensemble import Ensemble
+from orthosis.errors import InvalidInputError
+from orthosis.messages import DeviceConfig, Event, LearnerOutputs, ModelAnnouncement, OracleStatus
+from orthosis.model_file import Model
+from orthosis.streaming import OracleState
+from orthosis_services.bus import Delivery, InputRejectedError, Received, TypedPublisher
+from orthosis_services.bus.model_source import (
+    ModelQueryable,
+    announcement_of,
+    incompatibility,
+    model_of,
+)
+
+logger = logging.getLogger(__name__)
+
+SERVICE = "oracle"
+KEPT_CONFIGS = 8  # inference is at most a few ticks behind a config change, never 8 changes
+
+Severity = Literal["info", "warning", "error"]
+
+
+class DeviceOracle:
+    """Everything of one device. ``on_learners`` does one tick's work."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        device: str,
+        model: Model,
+        publish_event: Callable[[Event], None],
+    ) -> None:
+        self.device = device
+        self.model = model
+        # Configs by version: a tick is labelled with the oracle settings of the config its
+        # learner outputs name, so that config changes apply at the same tick as in inference.
+        self.configs: dict[int, DeviceConfig] = {}
+        self.state = OracleState(model.ensemble.size, oracle_updates=model.document.oracle_updates)
+        self.wants_model = False  # the worker starts a model query when set
+        self._behind_reported: int | None = None
+        self._publish_event = publish_event
+        self._statuses = TypedPublisher(
+            session, keys.oracle_status(device), OracleStatus, Delivery.CONTROL_STREAM
+        )
+        self._announcements = TypedPublisher(
+            session, keys.model(device), ModelAnnouncement, Delivery.STATE
+        )
+        self._queryable = ModelQueryable(session, device, announcement_of(model, device))
+
+    @property
+    def adapt(self) -> bool:
+        return self.model.document.algorithm.adapt
+
+    @property
+    def config_version(self) -> int:
+        return max(self.configs, default=0)
+
+    def oracle_settings(self, config_version: int) -> OracleSettings:
+        """The oracle settings of ``config_version`` (0: the model's own). A version not
+        received (yet) falls back to the newest received before it."""
+        known = [version for version in self.configs if version <= config_version]
+        if not known:
+            return self.model.document.algorithm.oracle
+        return self.configs[max(known)].oracle
+
+    def close(self) -> None:
+        self._queryable.close()
+        self._statuses.close()
+        self._announcements.close()
+
+    def on_learners(self, received: Received[LearnerOutputs]) -> None:
+        message = received.message
+        features, filtered, entropies = self._arrays(message)
+        if message.model_version > self.model.version:
+            self._behind(message)
+        elif self.adapt:
+            settings = self.oracle_settings(message.config_version)
+            updated = self.state.observe(
+                self.model.ensemble, features, filtered, entropies, settings
+            )
+            if updated is not None:
+                self._announce(updated, message)
+        # After the announcement: inference waits for this status, then for its model version.
+        self._statuses.put(
+            OracleStatus(
+                device=self.device,
+                seq=message.seq,
+                sensor_time_ns=message.sensor_time_ns,
+                model_version=self.model.version,
+                pooled_samples=self.state.pooled,
+                oracle_updates=self.state.oracle_updates,
+            )
+        )
+
+    def on_model(self, received: Received[ModelAnnouncement]) -> None:
+        """A newer model announced by someone else (or fetched because we fell behind)."""
+        announcement = received.message
+        if announcement.model_version <= self.model.version:
+            return  # our own announcement coming back, or an older model
+        try:
+            model = model_of(announcement)
+        except InvalidInputError as error:
+            raise InputRejectedError("invalid_model", str(error)) from None
+        reason = incompatibility(self.model, model)
+        if reason is not None:
+            raise InputRejectedError(
+                "incompatible_model", f"model version {model.version}: {reason}"
+            )
+        self.adopt(model, announcement)
+        self.event(
+            "model_adopted",
+            "info",
+            f"following model version {model.version} announced on {keys.model(self.device)}",
+            model_version=model.version,
+            oracle_updates=model.document.oracle_updates,
+        )
+
+    def adopt(self, model: Model, announcement: ModelAnnouncement) -> None:
+        """Continue from a newer, compatible ``model``; the buffers stay (same lineage, same
+        standardised features, labels agreed by the ensemble)."""
+        self.model = model
+        self.state.oracle_updates = model.document.oracle_updates
+        self._queryable.update(announcement)
+
+    def on_config(self, received: Received[DeviceConfig]) -> None:
+        config = received.message
+        applied = self.config_version
+        if config.config_version == applied:
+            return
+        if config.config_version < applied:
+            raise InputRejectedError(
+                "stale_config_version",
+                f"config_version {config.config_version} is older than the applied {applied}",
+            )
+        self.configs[config.config_version] = config
+        for old in sorted(self.configs)[:-KEPT_CONFIGS]:
+            del self.configs[old]
+        self.event(
+            "config_applied",
+            "info",
+            f"config version {config.config_version} in force from the first tick inference "
+            "runs with it",
+            config_version=config.config_version,
+            oracle=config.oracle.model_dump(),
+        )
+
+    def _arrays(self, message: LearnerOutputs) -> tuple[np.ndarray[Any, np.dtype[np.float64]], ...]:
+        """The message's vectors as arrays, after checking their lengths against the model."""
+        eta, d = self.model.ensemble.size, len(self.model.feature_names)
+        lengths = {
+            "features": (len(message.features), d),
+            "filtered_probabilities": (len(message.filtered_probabilities), eta),
+            "entropies": (len(message.entropies), eta),
+        }
+        for name, (got, expected) in lengths.items():
+            if got != expected:
+                raise InputRejectedError(
+                    "wrong_length",
+                    f"seq {message.seq}: {name} has {got} entries, the model of version "
+                    f"{self.model.version} needs {expected}",
+                )
+        return (
+            np.asarray(message.features, dtype=np.float64),
+            np.asarray(message.filtered_probabilities, dtype=np.float64),
+            np.asarray(message.entropies, dtype=np.float64),
+        )
+
+    def _announce(self, updated: Ensemble, message: LearnerOutputs) -> None:
+        previous = self.model.ensemble.learners
+        samples = [
+            int(new.class_counts.sum() - old.class_counts.sum())
+            for new, old in zip(updated.learners, previous, strict=True)
+        ]
+        model = self.model.with_ensemble(updated, oracle_updates=self.state.oracle_updates)
+        announcement = announcement_of(
+            model, self.device, tick=message.seq, sensor_time_ns=message.sensor_time_ns
+        )
+        self._announcements.put(announcement)
+        self.model = model
+        self._queryable.update(announcement)
+        self.event(
+            "model_updated",
+            "info",
+            f"model version {model.version} after tick {message.seq}: "
+            f"{sum(samples)} oracle-labelled sample(s) over {len(samples)} learner(s)",
+            model_version=model.version,
+            oracle_updates=self.state.oracle_updates,
+            tick=message.seq,
+            samples_per_learner=samples,
+            sensor_time_ns=message.sensor_time_ns,
+        )
+
+    def _behind(self, message: LearnerOutputs) -> None:
+        """Inference runs a newer model than ours: ask for it instead of updating an old one
+        (which would announce a version that already exists)."""
+        self.wants_model = True
+        if self._behind_reported != message.model_version:
+            self._behind_reported = message.model_version
+            self.event(
+                "model_behind",
+                "warning",
+                f"inference runs model version {message.model_version}, the oracle "
+                f"{self.model.version}: fetching it; ticks are not labelled meanwhile",
+                model_version=self.model.version,
+                inference_model_version=message.model_version,
+            )
+
+    def event(
+        self,
+        kind: str,
+        severity: Severity,
+        text: str,
+        *,
+        sensor_time_ns: int | None = None,
+        **details: Any,
+    ) -> None:
+        log = logger.warning if severity != "info" else logger.info
+        log("%s: %s: %s", self.device, kind, text)
+        self._publish_event(
+            Event(
+                device=self.device,
+                service=SERVICE,
+                kind=kind,
+                severity=severity,
+                text=text,
+                wall_time_ns=time.time_ns(),
+                sensor_time_ns=sensor_time_ns,
+                details=details,
+            )
+        )

@@ -1,0 +1,327 @@
+"""The recorder: everything of its devices off the bus and into one MCAP file, never slowing
+anyone down.
+
+Per device one subscriber on ``keys.everything(device)``; its pump thread only timestamps a
+sample (``log_time`` = wall-clock receive time) and puts it into a bounded queue without ever
+waiting — when the queue is full the sample is dropped and counted, so a slow disk costs
+the recording samples, never the control path its time. A writer thread of its own
+validates each payload against its topic's schema (unknown topics, malformed payloads and
+foreign devices are rejected, counted and reported, not written) and appends the wire bytes.
+On stop the subscribers go first, the queue is drained, and the file is finished.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import logging
+import queue
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import zenoh
+
+from orthosis import keys
+from orthosis.errors import InvalidInputError
+from orthosis.messages import Event, decode
+from orthosis_services.bus import EventPublisher, Presence, RejectionReporter, topic_of
+from orthosis_services.bus.channel_pump import ChannelPump
+from orthosis_services.bus.rejections import invalid_reason
+from orthosis_services.recorder.recording_file import (
+    LIBRARY,
+    RecorderError,
+    RecordingFile,
+    create_output,
+)
+from orthosis_services.recorder.settings import RecorderSettings
+from orthosis_services.recorder.topic_schemas import schema_of_topic
+
+logger = logging.getLogger(__name__)
+
+SERVICE = "recorder"
+_CHANNEL_CAPACITY = 4096
+_STOP_POLL_S = 0.2
+# A full queue of 16 k samples takes well under a second to write; a minute means a hung disk.
+_WRITER_JOIN_TIMEOUT_S = 60.0
+
+
+@dataclass(frozen=True)
+class _Sample:
+    key: str
+    payload: bytes
+    log_time_ns: int
+
+
+class _DropCounter:
+    """Samples the pumps could not queue, per key; taken (and reset) by the writer thread."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._pending: dict[str, int] = {}
+        self.total = 0
+
+    def add(self, key: str) -> None:
+        with self._lock:
+            self._pending[key] = self._pending.get(key, 0) + 1
+            self.total += 1
+
+    def take(self) -> dict[str, int]:
+        with self._lock:
+            pending, self._pending = self._pending, {}
+            return pending
+
+
+class _Writer(threading.Thread):
+    """Owns the recording file: validates, writes, flushes on time, reports drops."""
+
+    def __init__(
+        self,
+        recording: RecordingFile,
+        inbound: queue.Queue[_Sample | None],
+        drops: _DropCounter,
+        reporter: RejectionReporter,
+        settings: RecorderSettings,
+    ) -> None:
+        super().__init__(name="recorder writer", daemon=True)
+        self.error: BaseException | None = None
+        self.missing_by_seq = 0
+        self._recording = recording
+        self._inbound = inbound
+        self._drops = drops
+        self._reporter = reporter
+        self._settings = settings
+        self._last_seq: dict[str, int] = {}
+
+    def run(self) -> None:
+        interval_s = self._settings.flush_interval_s
+        next_flush = time.monotonic() + interval_s
+        try:
+            while True:
+                try:
+                    sample = self._inbound.get(timeout=max(next_flush - time.monotonic(), 0.0))
+                except queue.Empty:
+                    pass
+                else:
+                    if sample is None:  # the stop sentinel: everything before it is written
+                        break
+                    self._record(sample)
+                if (now := time.monotonic()) >= next_flush:
+                    self._housekeeping()
+                    next_flush = now + interval_s
+            self._housekeeping()
+        except Exception as error:  # handed to the main thread, which turns it into exit code 1
+            logger.exception("recorder writer failed")
+            self.error = error
+
+    def _housekeeping(self) -> None:
+        self._recording.flush()
+        for key, count in self._drops.take().items():
+            self._reject(
+                key,
+                "recorder_queue_full",
+                f"{count} sample(s) dropped: the recorder is not keeping up",
+                count=count,
+            )
+        self._reporter.flush()
+
+    def _record(self, sample: _Sample) -> None:
+        key, payload = sample.key, sample.payload
+        schema = schema_of_topic(topic_of(key))
+        if schema is None:
+            self._reject(key, "unknown_topic", f"no schema is known for key {key!r}")
+            return
+        if len(payload) > self._settings.max_payload_bytes:
+            self._reject(
+                key, "too_large",
+                f"payload of {len(payload)} bytes exceeds {self._settings.max_payload_bytes}",
+            )  # fmt: skip
+            return
+        try:
+            message = decode(schema, payload)
+        except InvalidInputError as error:
+            self._reject(key, invalid_reason(schema, payload), str(error))
+            return
+        if message.device != _device_of(key):
+            self._reject(
+                key, "unknown_device", f"message for device {message.device!r} arrived on {key!r}"
+            )
+            return
+        sensor_time_ns: int | None = getattr(message, "sensor_time_ns", None)
+        seq: int | None = getattr(message, "seq", None)
+        if seq is not None:
+            self._count_gap(key, seq)
+        self._recording.write(
+            key,
+            schema,
+            payload,
+            log_time_ns=sample.log_time_ns,
+            # Sensor time where the message has one (config and override have none).
+            publish_time_ns=sample.log_time_ns if sensor_time_ns is None else sensor_time_ns,
+            sequence=seq,
+        )
+
+    def _count_gap(self, key: str, seq: int) -> None:
+        """Samples lost before they reached us (Zenoh DROP upstream) show as sequence gaps; a
+        restarted source numbering from 0 again is a restart, not a gap."""
+        last = self._last_seq.get(key)
+        if last is not None and seq > last + 1:
+            self.missing_by_seq += seq - last - 1
+        self._last_seq[key] = seq
+
+    def _reject(self, key: str, reason: str, text: str, *, count: int = 1) -> None:
+        self._reporter.reject(_device_of(key), topic_of(key), reason, text, count=count)
+
+
+def _device_of(key: str) -> str | None:
+    try:
+        return keys.device_of(key)
+    except InvalidInputError:
+        return None
+
+
+class Recorder:
+    """The service. Receives an open session; ``serve`` runs until ``stop`` is set."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        settings: RecorderSettings,
+        *,
+        wall_clock_ns: Callable[[], int] = time.time_ns,
+    ) -> None:
+        self._session = session
+        self._settings = settings
+        self._wall_clock_ns = wall_clock_ns
+        self.path: str | None = None
+
+    def serve(self, stop: threading.Event) -> None:
+        settings = self._settings
+        started_ns = self._wall_clock_ns()
+        path, stream = create_output(
+            output=settings.output,
+            directory=settings.directory,
+            devices=settings.devices,
+            started=datetime.datetime.fromtimestamp(started_ns / 1e9, datetime.UTC),
+        )
+        self.path = str(path)
+        recording = RecordingFile(
+            path,
+            stream,
+            chunk_size_bytes=settings.chunk_size_bytes,
+            compression=settings.compression,
+            metadata={
+                "devices": ",".join(settings.devices),
+                "key_expressions": ",".join(keys.everything(d) for d in settings.devices),
+                "software": LIBRARY,
+                "host": socket.gethostname(),
+                "started_wall_time_ns": str(started_ns),
+            },
+        )
+        publish_event = EventPublisher(self._session)
+        reporter = RejectionReporter(
+            SERVICE, publish_event, min_interval_s=settings.event_interval_s
+        )
+        inbound: queue.Queue[_Sample | None] = queue.Queue(settings.queue_capacity)
+        drops = _DropCounter()
+        writer = _Writer(recording, inbound, drops, reporter, settings)
+        writer.start()
+        try:
+            with contextlib.ExitStack() as stack:
+                for device in settings.devices:
+                    pump = self._subscribe(device, inbound, drops)
+                    stack.callback(pump.close)
+                stack.enter_context(Presence(self._session, SERVICE, settings.devices))
+                logger.info("recording %s to %s", ", ".join(settings.devices), path)
+                self._announce(publish_event, "recording_started", f"recording to {path}", {})
+                while writer.is_alive() and not stop.wait(_STOP_POLL_S):
+                    pass
+        finally:
+            # The subscribers are gone: nothing arrives after the sentinel, and everything
+            # before it is written before the file is finished.
+            _stop_writer(inbound, writer)
+            stats = self._close(recording, writer, reporter, drops)
+        if writer.error is not None:
+            raise RecorderError(f"writing {path} failed: {writer.error}") from writer.error
+        self._announce(publish_event, "recording_finished", f"finished {path}", stats)
+
+    def _close(
+        self,
+        recording: RecordingFile,
+        writer: _Writer,
+        reporter: RejectionReporter,
+        drops: _DropCounter,
+    ) -> dict[str, int]:
+        """Finish the file with its statistics, or only close it if the writer failed."""
+        stats = {
+            "messages_written": recording.messages_written,
+            "channels": len(recording.message_counts),
+            "dropped_queue_full": drops.total,
+            "rejected": reporter.counter.total(),
+            "missing_by_seq": writer.missing_by_seq,
+        }
+        if writer.error is not None or writer.is_alive():
+            recording.abandon()
+            logger.error("%s left unfinished (salvage it by streaming it)", recording.path)
+            return stats
+        metadata = {name: str(value) for name, value in stats.items()}
+        metadata["finished_wall_time_ns"] = str(self._wall_clock_ns())
+        recording.finish(metadata)
+        logger.info(
+            "finished %s: %d messages on %d channels; %d dropped, %d rejected, %d missing by seq",
+            recording.path, *stats.values(),
+        )  # fmt: skip
+        return stats
+
+    def _subscribe(
+        self, device: str, inbound: queue.Queue[_Sample | None], drops: _DropCounter
+    ) -> ChannelPump:
+        clock = self._wall_clock_ns
+
+        def enqueue(sample: zenoh.Sample) -> None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            key = str(sample.key_expr)
+            try:
+                inbound.put_nowait(_Sample(key, sample.payload.to_bytes(), clock()))
+            except queue.Full:
+                drops.add(key)  # never wait: a stalled pump would stall Zenoh's reception
+
+        subscriber = self._session.declare_subscriber(
+            keys.everything(device), zenoh.handlers.FifoChannel(_CHANNEL_CAPACITY)
+        )
+        return ChannelPump(subscriber, enqueue, name=f"recorder pump {device}")
+
+    def _announce(
+        self,
+        publish_event: Callable[[Event], None],
+        kind: str,
+        text: str,
+        counts: dict[str, int],
+    ) -> None:
+        for device in self._settings.devices:
+            publish_event(
+                Event(
+                    device=device,
+                    service=SERVICE,
+                    kind=kind,
+                    severity="info",
+                    text=text,
+                    wall_time_ns=self._wall_clock_ns(),
+                    details={"path": self.path, **counts},
+                )
+            )
+
+
+def _stop_writer(inbound: queue.Queue[_Sample | None], writer: _Writer) -> None:
+    """Queue the stop sentinel (waiting for room only while the writer can make some), then
+    wait for the writer to write everything before it."""
+    while writer.is_alive():
+        try:
+            inbound.put(None, timeout=0.5)
+            break
+        except queue.Full:
+            continue
+    writer.join(_WRITER_JOIN_TIMEOUT_S)

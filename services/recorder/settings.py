@@ -1,0 +1,68 @@
+"""Settings of the recorder: command line, ``ORTHOSIS_RECORDER_*`` environment variables, a
+``--settings-file`` (dotenv), then these defaults."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from orthosis.keys import check_device_id
+
+Compression = Literal["zstd", "lz4", "none"]
+
+
+class RecorderSettings(BaseSettings):
+    model_config = SettingsConfigDict(
+        # "ignore": a shared settings file holds other services' settings too; misspelt
+        # ORTHOSIS_RECORDER_* names are refused by bus.settings_from_args.
+        env_prefix="ORTHOSIS_RECORDER_",
+        extra="ignore",
+        frozen=True,
+    )
+
+    devices: Annotated[list[str], NoDecode, Field(min_length=1)]
+    output: Path | None = Field(None, description="the MCAP file to write (never overwritten)")
+    directory: Path | None = Field(
+        None, description="write <devices>_<UTC time>.mcap into this directory instead"
+    )
+    # 64 KiB of uncompressed records is about 0.4 s of one device's traffic: a SIGKILL loses
+    # at most the open chunk (design.md measured 1.9 s at 100 Hz of one topic).
+    chunk_size_bytes: int = Field(64 * 1024, ge=1024, le=64 * 1024 * 1024)
+    # Bounds the loss when traffic is sparse too: the open chunk is closed and handed to the
+    # OS at least this often.
+    flush_interval_s: float = Field(1.0, gt=0.0, le=60.0)
+    compression: Compression = "zstd"
+    queue_capacity: int = Field(
+        16_384, ge=16, description="messages buffered between reception and the writer"
+    )
+    max_payload_bytes: int = Field(4 * 1024 * 1024, ge=1024)
+    event_interval_s: float = Field(
+        1.0, gt=0.0, description="at most one rejection/drop event per device, topic and reason"
+    )
+    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+
+    @field_validator("devices", mode="before")
+    @classmethod
+    def _split_devices(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            return [part.strip() for part in value.split(",") if part.strip()]
+        return value
+
+    @field_validator("devices")
+    @classmethod
+    def _check_devices(cls, value: list[str]) -> list[str]:
+        for device in value:
+            check_device_id(device)
+        duplicates = sorted({device for device in value if value.count(device) > 1})
+        if duplicates:
+            raise ValueError(f"devices given more than once: {duplicates}")
+        return value
+
+    @model_validator(mode="after")
+    def _one_destination(self) -> RecorderSettings:
+        if (self.output is None) == (self.directory is None):
+            raise ValueError("give exactly one of output (a file) and directory")
+        return self

@@ -1,0 +1,315 @@
+"""The real-data study of issue 4: the paper's four methods, two within-session supervised
+ceilings and an always-extend baseline on the lab recordings, MyoDisCo and Côté-Allard, per
+subject and test session.
+
+Protocols (sources in ``datasets.recording_source`` syntax, relative to the data folder):
+
+- ``lab-short``: partial methods train on ``jx_02_short`` (11 s); se-full is skipped; tests
+  ``jx_00``, ``jx_01``, ``jx_30``, ``jx_60``.
+- ``lab-30s``: partial ``jx_00#seconds=0-30``; se-full ``jx_00#seconds=0-70`` (its first
+  half); tests ``jx_00#seconds=70-``, ``jx_01``, ``jx_30``, ``jx_60``.
+- ``myodisco``: partial ``S<n>/day1#reps=0-2``; se-full ``S<n>/day1#reps=0-9``; tests
+  ``S<n>/day1#reps=10-19``, ``S<n>/day2``, ``S<n>/positions/<1..4>``.
+- ``cote-allard``: partial ``<s>/training0#cycles=0``; se-full ``<s>/training0`` (cycles
+  0–3); tests ``<s>/Test0``, ``<s>/Test1``.
+
+se-full needs a larger labelled portion that no test overlaps; ``lab-short`` has none (every
+other recording of that day is a test), so se-full is left out there.
+
+References beside the methods, per test recording: ``ceiling-lda``, one LDA on all eight
+channels (the se pipeline) trained on the first half of the test recording's ticks and
+scored on its second half; ``ceiling-sm``, the same with the sm-partial ensemble; and
+``always-extend``, a device that never moves (the share of ticks whose true command is
+"extend"), which is what a method scores when it never detects "open". Methods are also
+scored on the second half alone so that they can be compared with the ceilings on the same
+ticks. sm-/dssm-partial (and ceiling-sm) run once per seed and are averaged over the seeds;
+the se methods have no randomness and run once.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orthosis.datasets.recording_source import load_source, tick_range
+from orthosis.errors import InvalidInputError
+from orthosis.evaluation import REFERENCE_METHOD, EvaluationRow, run_model, summarise
+from orthosis.intents import Intent, MotorCommand, motor_commands
+from orthosis.methods import parse_method, train
+from orthosis.metrics import motor_command_accuracy, rank_sum_greater
+from orthosis.model_file import Method, Model
+from orthosis.recording import Recording
+
+CEILING_LDA = "ceiling-lda"
+CEILING_ENSEMBLE = "ceiling-sm"
+ALWAYS_EXTEND = "always-extend"
+REFERENCES = (CEILING_LDA, CEILING_ENSEMBLE, ALWAYS_EXTEND)
+DATASETS = ("lab", "myodisco", "myoarmband")
+SEEDED_METHODS: tuple[Method, ...] = ("sm-partial", "dssm-partial")
+LAB_SESSION = Path("roam-orthosis") / "2022_12_14"
+MYODISCO_POSITIONS = (1, 2, 3, 4)
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """One subject's calibration, se-full training and test sources (absolute selectors)."""
+
+    name: str
+    subject: str
+    calibration: str
+    full: str | None
+    tests: tuple[tuple[str, str], ...]  # (session label, source)
+
+
+@dataclass(frozen=True)
+class StudyRow:
+    """One method (or reference) on one test session, means over seeds: motor-command
+    accuracy on the whole test and on its second half (where the ceilings are scored), the
+    share of ticks of each true intent predicted as that intent (3,), oracle updates."""
+
+    protocol: str
+    subject: str
+    session: str
+    method: str
+    accuracy: float
+    second_half_accuracy: float
+    intent_recall: tuple[float, float, float]
+    seed_accuracies: tuple[float, ...]
+    oracle_updates: float
+    ticks: int
+
+
+@dataclass(frozen=True)
+class StudyResult:
+    rows: tuple[StudyRow, ...]
+    skipped: tuple[str, ...]  # one message per data set (or subject) that was not run
+    seeds: tuple[int, ...]
+
+
+def lab_protocols(root: Path) -> list[Protocol]:
+    folder = root / LAB_SESSION
+    tests = tuple((name, str(folder / f"{name}.csv")) for name in ("jx_01", "jx_30", "jx_60"))
+    jx_00 = str(folder / "jx_00.csv")
+    return [
+        Protocol(
+            "lab-short", "jx", str(folder / "jx_02_short.csv"), None, (("jx_00", jx_00), *tests)
+        ),
+        Protocol(
+            "lab-30s",
+            "jx",
+            f"{jx_00}#seconds=0-30",
+            f"{jx_00}#seconds=0-70",
+            (("jx_00 from 70 s", f"{jx_00}#seconds=70-"), *tests),
+        ),
+    ]
+
+
+def myodisco_protocol(subject_dir: Path) -> Protocol:
+    day1 = subject_dir / "day1"
+    tests = [("day1 reps 10-19", f"{day1}#reps=10-19"), ("day2", str(subject_dir / "day2"))]
+    tests += [
+        (f"position {p}", str(subject_dir / "positions" / str(p))) for p in MYODISCO_POSITIONS
+    ]
+    return Protocol(
+        "myodisco", subject_dir.name, f"{day1}#reps=0-2", f"{day1}#reps=0-9", tuple(tests)
+    )
+
+
+def myoarmband_protocol(subject_dir: Path) -> Protocol:
+    training = subject_dir / "training0"
+    tests = tuple((name, str(subject_dir / name)) for name in ("Test0", "Test1"))
+    return Protocol("cote-allard", subject_dir.name, f"{training}#cycles=0", str(training), tests)
+
+
+def protocols(
+    root: Path, datasets: Sequence[str] = DATASETS, subjects: Sequence[str] | None = None
+) -> tuple[list[Protocol], list[str]]:
+    """The protocols whose data is present under ``root``, and a message per data set that
+    is absent (or has none of ``subjects``)."""
+    found: list[Protocol] = []
+    skipped: list[str] = []
+    for dataset in datasets:
+        if dataset not in DATASETS:
+            raise InvalidInputError(f"unknown data set {dataset!r}; choose from {DATASETS}")
+        folder = root / LAB_SESSION if dataset == "lab" else root / dataset
+        if not folder.is_dir():
+            skipped.append(f"{dataset}: skipped, no data folder at {folder}")
+            continue
+        if dataset == "lab":
+            candidates = lab_protocols(root)
+        else:
+            make = myodisco_protocol if dataset == "myodisco" else myoarmband_protocol
+            candidates = [make(child) for child in sorted(folder.iterdir()) if child.is_dir()]
+        chosen = [p for p in candidates if subjects is None or p.subject in subjects]
+        if not chosen:
+            skipped.append(f"{dataset}: skipped, none of the subjects {list(subjects or [])}")
+        found += chosen
+    return found, skipped
+
+
+@dataclass(frozen=True)
+class _Score:
+    accuracy: float
+    second_half_accuracy: float
+    intent_recall: tuple[float, float, float]
+    oracle_updates: int
+
+
+def _score(model: Model, test: Recording) -> _Score:
+    if test.labels is None:
+        raise InvalidInputError(f"test recording {test.name!r} has no labels")
+    result = run_model(model, test)
+    truth = motor_commands(test.labels)
+    middle = test.n_ticks // 2
+    recall = [
+        float(np.mean(result.intents[test.labels == c] == c)) if np.any(test.labels == c) else 0.0
+        for c in Intent
+    ]
+    return _Score(
+        accuracy=motor_command_accuracy(result.commands, test.labels),
+        second_half_accuracy=float(np.mean(result.commands[middle:] == truth[middle:])),
+        intent_recall=(recall[0], recall[1], recall[2]),
+        oracle_updates=result.oracle_updates,
+    )
+
+
+def halves(test: Recording) -> tuple[Recording, Recording]:
+    """The first and second half of a recording's ticks (split at n // 2)."""
+    middle = test.n_ticks // 2
+    return (
+        tick_range(test, 0, middle, f"{test.name} first half"),
+        tick_range(test, middle, test.n_ticks, f"{test.name} second half"),
+    )
+
+
+def _row(
+    protocol: Protocol, session: str, method: str, scores: Sequence[_Score], ticks: int
+) -> StudyRow:
+    """Average the scores of one method's seeds (one score if it has no randomness)."""
+    accuracies = tuple(s.accuracy for s in scores)
+    recall = np.mean([s.intent_recall for s in scores], axis=0)
+    return StudyRow(
+        protocol=protocol.name,
+        subject=protocol.subject,
+        session=session,
+        method=method,
+        accuracy=float(np.mean(accuracies)),
+        second_half_accuracy=float(np.mean([s.second_half_accuracy for s in scores])),
+        intent_recall=(float(recall[0]), float(recall[1]), float(recall[2])),
+        seed_accuracies=accuracies,
+        oracle_updates=float(np.mean([s.oracle_updates for s in scores])),
+        ticks=ticks,
+    )
+
+
+def run_protocol(protocol: Protocol, seeds: Sequence[int]) -> list[StudyRow]:
+    """Every method, both ceilings and the always-extend baseline on every test session."""
+    calibration = load_source(protocol.calibration)
+    full = load_source(protocol.full) if protocol.full is not None else None
+    models: dict[str, list[Model]] = {}
+    if full is not None:
+        models["se-full"] = [train("se-full", full)]
+    models["se-partial"] = [train("se-partial", calibration)]
+    for method in SEEDED_METHODS:
+        models[method] = [train(method, calibration, seed=seed) for seed in seeds]
+    rows: list[StudyRow] = []
+    for session, source in protocol.tests:
+        test = load_source(source)
+        for name, per_seed in models.items():
+            scores = [_score(model, test) for model in per_seed]
+            rows.append(_row(protocol, session, name, scores, test.n_ticks))
+        first, second = halves(test)
+        ceilings: tuple[tuple[str, Method, Sequence[int]], ...] = (
+            (CEILING_LDA, "se-partial", seeds[:1]),  # no randomness: one run
+            (CEILING_ENSEMBLE, "sm-partial", seeds),
+        )
+        for ceiling, ceiling_method, ceiling_seeds in ceilings:
+            # Scored on the second half only, so that is also its second-half accuracy.
+            scores = [
+                replace(score, second_half_accuracy=score.accuracy)
+                for score in (
+                    _score(train(ceiling_method, first, seed=s), second) for s in ceiling_seeds
+                )
+            ]
+            rows.append(_row(protocol, session, ceiling, scores, second.n_ticks))
+        labels = test.labels
+        if labels is not None:  # _score has refused an unlabelled test already
+            rows.append(
+                _row(protocol, session, ALWAYS_EXTEND, [_always_extend(labels)], test.n_ticks)
+            )
+    return rows
+
+
+def _always_extend(labels: NDArray[np.int8]) -> _Score:
+    """A device that never moves: the share of ticks whose true command is "extend"."""
+    extend = motor_commands(labels) == MotorCommand.EXTEND_TENDON
+    middle = labels.shape[0] // 2
+    recall = (1.0, 0.0, 0.0)  # it always says relax
+    return _Score(float(np.mean(extend)), float(np.mean(extend[middle:])), recall, 0)
+
+
+def run_study(
+    root: Path,
+    seeds: Sequence[int],
+    *,
+    datasets: Sequence[str] = DATASETS,
+    subjects: Sequence[str] | None = None,
+    progress: Callable[[Protocol], None] | None = None,
+) -> StudyResult:
+    """Every present protocol; ``progress`` is told of each before it runs."""
+    if not seeds:
+        raise InvalidInputError("the study needs at least one ensemble seed")
+    found, skipped = protocols(root, datasets, subjects)
+    rows: list[StudyRow] = []
+    for protocol in found:
+        if progress is not None:
+            progress(protocol)
+        rows += run_protocol(protocol, seeds)
+    return StudyResult(tuple(rows), tuple(skipped), tuple(seeds))
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Mean ± sample std of one method over a set of (subject, session) results, its mean on
+    the second halves, and the one-sided rank-sum p of "dssm-partial is better" (NaN for
+    itself or when undefined)."""
+
+    method: str
+    mean: float
+    std: float
+    second_half_mean: float
+    p_value_vs_reference: float
+    count: int
+
+
+def summarise_rows(rows: Sequence[StudyRow]) -> list[Summary]:
+    """Per method over ``rows`` (seed means) with ``evaluation.summarise``; the references
+    (ceilings, always-extend) get the same statistics and the same rank-sum test by hand."""
+    names = list(dict.fromkeys(r.method for r in rows))
+    methods = [r for r in rows if r.method not in REFERENCES]
+    as_evaluation = [
+        EvaluationRow(parse_method(r.method), f"{r.subject}/{r.session}", r.accuracy, 0, r.ticks)
+        for r in methods
+    ]
+    by_name = {s.method: s for s in summarise(as_evaluation)}
+    reference = [r.accuracy for r in rows if r.method == REFERENCE_METHOD]
+    out = []
+    for name in names:
+        chosen = [r for r in rows if r.method == name]
+        halves_mean = float(np.mean([r.second_half_accuracy for r in chosen]))
+        if name in by_name:
+            s = by_name[name]
+            out.append(
+                Summary(name, s.mean, s.std, halves_mean, s.p_value_vs_reference, len(chosen))
+            )
+            continue
+        values = [r.accuracy for r in chosen]
+        std = statistics.stdev(values) if len(values) > 1 else 0.0
+        p = rank_sum_greater(reference, values)
+        out.append(Summary(name, float(np.mean(values)), std, halves_mean, p, len(chosen)))
+    return out

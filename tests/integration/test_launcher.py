@@ -1,0 +1,434 @@
+"""``orthosis up`` as a real process: its embedded router, its children, their readiness,
+supervision and a clean stop; and the process group it is built on, with real processes."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+from orthosis import keys
+from orthosis.messages import (
+    EmgSample,
+    Event,
+    FeatureVector,
+    IntentMessage,
+    JointAngleSample,
+    LearnerOutputs,
+    MotorCommandMessage,
+    MotorPositionSample,
+    PressureSample,
+)
+from orthosis_services.bus import wait_for_presence
+from orthosis_services.launcher.process_group import (
+    ChildExit,
+    ChildRestart,
+    ChildSpec,
+    ProcessGroup,
+    RestartPolicy,
+    SupervisionEvent,
+)
+from tests.integration.conftest import Collector, client_config, free_port
+
+MS = 1_000_000
+TICK_NS = 10 * MS
+UP_TIMEOUT_S = 180.0  # six interpreters importing numpy/scipy/zenoh on two cores, plus training
+STOP_TIMEOUT_S = 60.0
+
+
+# --- the process group, with real processes ------------------------------------------------
+
+
+def python_child(tmp_path: Path, name: str, code: str, *, stop_phase: int = 0) -> ChildSpec:
+    return ChildSpec(name, (sys.executable, "-c", code), tmp_path / f"{name}.log", stop_phase)
+
+
+def supervise_until(
+    group: ProcessGroup, wanted: Callable[[list[SupervisionEvent]], bool], timeout_s: float = 30.0
+) -> list[SupervisionEvent]:
+    seen: list[SupervisionEvent] = []
+    deadline = time.monotonic() + timeout_s
+    while not wanted(seen):
+        assert time.monotonic() < deadline, f"supervision saw only {seen}"
+        seen += group.supervise()
+        time.sleep(0.01)  # polling interval of the supervisor under test, not synchronisation
+    return seen
+
+
+def wait_for_text(path: Path, text: str, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not (path.exists() and text in path.read_text(errors="replace")):
+        assert time.monotonic() < deadline, f"{text!r} never appeared in {path}"
+        time.sleep(0.01)
+
+
+def test_a_dying_child_is_restarted_with_a_growing_back_off(tmp_path: Path) -> None:
+    policy = RestartPolicy(initial_backoff_s=0.05, max_backoff_s=0.1, stable_after_s=60.0)
+    group = ProcessGroup([python_child(tmp_path, "crasher", "raise SystemExit(3)")], policy=policy)
+    group.start()
+    events = supervise_until(group, lambda seen: len(seen) >= 6)
+    exits = [event for event in events if isinstance(event, ChildExit)]
+    restarts = [event for event in events if isinstance(event, ChildRestart)]
+    assert [event.exit_code for event in exits[:3]] == [3, 3, 3]
+    assert [event.restart_in_s for event in exits[:3]] == [0.05, 0.1, 0.1]  # doubles, capped
+    assert [event.restarts for event in restarts[:2]] == [1, 2]
+    assert (tmp_path / "crasher.log").read_text().count("starting crasher") >= 3
+    group.stop(timeout_s=5.0)
+
+
+def test_without_restarts_a_dead_child_is_reported_once(tmp_path: Path) -> None:
+    group = ProcessGroup(
+        [python_child(tmp_path, "once", "raise SystemExit(4)")],
+        policy=RestartPolicy(enabled=False),
+    )
+    group.start()
+    [event] = supervise_until(group, lambda seen: len(seen) >= 1)
+    assert isinstance(event, ChildExit)
+    assert event.restart_in_s is None
+    assert group.supervise() == []
+    assert group.stop(timeout_s=5.0) == {"once": 4}
+
+
+def test_stop_terminates_then_kills_stragglers(tmp_path: Path) -> None:
+    stubborn = (
+        "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+        "print('ignoring', 'SIGTERM', flush=True); time.sleep(120)"
+    )
+    polite = "import time; print('going', 'to sleep', flush=True); time.sleep(120)"
+    group = ProcessGroup(
+        [
+            python_child(tmp_path, "stubborn", stubborn, stop_phase=0),
+            python_child(tmp_path, "polite", polite, stop_phase=1),
+        ]
+    )
+    group.start()
+    # Texts that the logged command lines do not contain: the children printed them.
+    wait_for_text(tmp_path / "stubborn.log", "ignoring SIGTERM")
+    wait_for_text(tmp_path / "polite.log", "going to sleep")
+    pids = group.pids()
+    codes = group.stop(timeout_s=0.5)
+    assert codes == {"stubborn": -signal.SIGKILL, "polite": -signal.SIGTERM}
+    assert group.pids() == {}
+    for pid in pids.values():
+        assert not process_exists(pid)
+
+
+# --- the launcher as a real process --------------------------------------------------------
+
+
+def launcher_command() -> list[str]:
+    return [sys.executable, "-m", "orthosis_services.cli.main", "up"]
+
+
+def process_exists(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie awaiting its reaper counts as gone)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def children_of(pid: int) -> dict[int, str]:
+    """The running child processes of ``pid`` and their command lines, from /proc."""
+    children = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            children[int(entry.name)] = command
+    return children
+
+
+def wait_until_gone(pids: list[int], timeout_s: float = 10.0) -> list[int]:
+    deadline = time.monotonic() + timeout_s
+    while (alive := [pid for pid in pids if process_exists(pid)]) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return alive
+
+
+@dataclass
+class Launcher:
+    process: subprocess.Popen[bytes]
+    endpoint: str
+    state_dir: Path
+    stdout: Path
+    stderr: Path
+
+    def output(self) -> str:
+        return (
+            f"stdout:\n{self.stdout.read_text(errors='replace')}\n"
+            f"stderr:\n{self.stderr.read_text(errors='replace')}"
+        )
+
+    def wait_up(self, timeout_s: float = UP_TIMEOUT_S) -> str:
+        """Wait for the "orthosis is up" banner; return stdout. Fails at once if it exits."""
+        deadline = time.monotonic() + timeout_s
+        while "orthosis is up" not in (text := self.stdout.read_text(errors="replace")):
+            code = self.process.poll()
+            assert code is None, f"the launcher exited with {code}:\n{self.output()}"
+            assert time.monotonic() < deadline, f"not up within {timeout_s} s:\n{self.output()}"
+            time.sleep(0.05)
+        return text
+
+    def stop(self) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+        try:
+            return self.process.wait(STOP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+            return -9
+
+    def pids_file(self) -> dict[str, int]:
+        data: dict[str, int] = json.loads((self.state_dir / "logs/latest/pids.json").read_text())
+        return data
+
+    def recordings(self) -> list[Path]:
+        return sorted((self.state_dir / "recordings").glob("*.mcap"))
+
+
+@pytest.fixture
+def launch(tmp_path: Path) -> Iterator[Callable[..., Launcher]]:
+    """``launch(*args, env={...}, listen=...)`` starts the launcher (by default on a free
+    port) with a fresh state dir; at teardown it is stopped if still running."""
+    started: list[Launcher] = []
+    # Only the test's settings: whatever ORTHOSIS_* the developer's shell exports is dropped.
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("ORTHOSIS_")}
+
+    def start(*args: str, env: dict[str, str] | None = None, listen: str = "") -> Launcher:
+        endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
+        run = tmp_path / f"run{len(started)}"
+        run.mkdir()
+        stdout, stderr = run / "stdout.txt", run / "stderr.txt"
+        command = [*launcher_command(), "--listen", endpoint, "--state-dir", str(run / "state")]
+        with stdout.open("wb") as out, stderr.open("wb") as err:
+            process = subprocess.Popen(
+                [*command, *args], stdout=out, stderr=err, env={**clean, **(env or {})}
+            )
+        launcher = Launcher(process, endpoint, run / "state", stdout, stderr)
+        started.append(launcher)
+        return launcher
+
+    yield start
+    for launcher in started:
+        launcher.stop()
+
+
+@pytest.fixture
+def connect() -> Iterator[Callable[[Launcher], zenoh.Session]]:
+    """A plain client session on a launcher's router (opened once the launcher is up)."""
+    sessions: list[zenoh.Session] = []
+
+    def open_session(launcher: Launcher) -> zenoh.Session:
+        session = zenoh.open(client_config(launcher.endpoint))
+        sessions.append(session)
+        return session
+
+    yield open_session
+    for session in sessions:
+        session.close()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
+
+
+def assert_stopped_cleanly(launcher: Launcher, children: dict[int, str]) -> None:
+    assert launcher.stop() == 0, launcher.output()
+    assert wait_until_gone(list(children)) == [], f"children survived: {children}"
+
+
+def assert_finished_recording(launcher: Launcher, *topics: str) -> None:
+    [recording] = launcher.recordings()
+    with recording.open("rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        assert summary is not None, f"{recording} was not finished"
+        counts = topic_counts(reader)
+    for topic in topics:
+        assert counts.get(topic, 0) > 0, f"nothing on {topic} in {recording}: {counts}"
+
+
+def topic_counts(reader: Any) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for _, channel, _ in reader.iter_messages():
+        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
+
+
+def test_up_runs_supervises_and_stops_the_services_that_exist(
+    launch: Callable[..., Launcher], connect: Callable[[Launcher], zenoh.Session]
+) -> None:
+    launcher = launch("--services", "motor_bridge,recorder", "--device", "d1", "--device", "d2")
+    banner = launcher.wait_up()
+    assert launcher.endpoint in banner
+    assert "orthosis/d1/**" in banner
+    assert "orthosis/d2/**" in banner
+    session = connect(launcher)
+    ready = [keys.alive(d, s) for d in ("d1", "d2") for s in ("motor_bridge", "recorder")]
+    wait_for_presence(session, ready, timeout_s=10.0)
+    children = children_of(launcher.process.pid)
+    assert sorted(command.split()[2] for command in children.values()) == [
+        "orthosis_services.motor_bridge",
+        "orthosis_services.recorder",
+    ]
+    assert set(launcher.pids_file().values()) == set(children)
+
+    # A killed service is noticed, announced on the bus and restarted; it comes back.
+    events = Collector(session, keys.events("d1"), Event)
+    bridge_pid = launcher.pids_file()["motor_bridge"]
+    os.kill(bridge_pid, signal.SIGKILL)
+    exited = events.expect(lambda e: e.kind == "service_exited", what="the exit", timeout_s=30)
+    assert exited.details["service"] == "motor_bridge"
+    assert exited.details["exit_code"] == -signal.SIGKILL
+    events.expect(lambda e: e.kind == "service_restarted", what="the restart", timeout_s=30)
+    wait_for_presence(session, [keys.alive("d1", "motor_bridge")], timeout_s=30.0)
+    events.close()
+    children = children_of(launcher.process.pid)
+    assert bridge_pid not in children
+    assert len(children) == 2
+
+    assert_stopped_cleanly(launcher, children)
+    assert_finished_recording(launcher, keys.motor_state("d1"), keys.motor_state("d2"))
+    assert f"recording   {launcher.recordings()[0]}" in banner  # the exact file, announced
+    log = (launcher.state_dir / "logs/latest/motor_bridge.log").read_text()
+    assert log.count("starting motor_bridge") == 2
+
+
+def test_up_names_the_service_that_does_not_come_up_and_stops_the_others(
+    launch: Callable[..., Launcher],
+) -> None:
+    # A setting the motor bridge refuses: it exits at once with a validation error.
+    launcher = launch(
+        "--services", "motor_bridge,recorder",
+        env={"ORTHOSIS_MOTOR_BRIDGE_WATCHDOG_TIMEOUT_MS": "-1"},
+    )  # fmt: skip
+    assert launcher.process.wait(UP_TIMEOUT_S) == 1, launcher.output()
+    errors = launcher.stderr.read_text()
+    assert "motor_bridge exited with code 2 during start-up" in errors
+    assert "watchdog_timeout_ms" in errors  # the end of its log says why
+    log = (launcher.state_dir / "logs/latest/launcher.log").read_text()
+    started = [int(pid) for pid in re.findall(r"started \w+ \(pid (\d+)\)", log)]
+    assert len(started) == 2  # the recorder had started too
+    assert wait_until_gone(started) == []
+    assert launcher.pids_file() == {}
+
+
+def test_up_refuses_a_port_in_use(launch: Callable[..., Launcher], router_endpoint: str) -> None:
+    launcher = launch("--services", "motor_bridge", listen=router_endpoint)
+    assert launcher.process.wait(UP_TIMEOUT_S) == 1, launcher.output()
+    assert "cannot open the embedded Zenoh router" in launcher.stderr.read_text()
+
+
+def test_up_refuses_unknown_services(launch: Callable[..., Launcher]) -> None:
+    launcher = launch("--services", "motor_bridge,teleporter")
+    assert launcher.process.wait(UP_TIMEOUT_S) == 2
+    assert "unknown service(s) teleporter" in launcher.stderr.read_text()
+
+
+# --- the whole system ----------------------------------------------------------------------
+
+PIPELINE_MODULES = [
+    "orthosis_services.gateway.cli",
+    "orthosis_services.standardiser.cli",
+    "orthosis_services.inference.cli",
+    "orthosis_services.oracle.cli",
+    "orthosis.simulation",
+]
+MISSING = [name for name in PIPELINE_MODULES if importlib.util.find_spec(name) is None]
+
+
+def in_window(messages: list[Any], start_ns: int, length_ns: int) -> set[int]:
+    return {m.seq for m in messages if start_ns <= m.sensor_time_ns < start_ns + length_ns}
+
+
+@pytest.mark.skipif(bool(MISSING), reason=f"pipeline not complete yet: {MISSING} missing")
+def test_up_brings_the_whole_pipeline_to_100_hz(
+    launch: Callable[..., Launcher], connect: Callable[[Launcher], zenoh.Session]
+) -> None:
+    launcher = launch("--seed", "3")
+    launcher.wait_up()
+    session = connect(launcher)
+    device = "sim1"
+    streams: dict[str, Collector[Any]] = {
+        "emg": Collector(session, keys.sensor(device, keys.Modality.EMG), EmgSample),
+        "imu": Collector(session, keys.sensor(device, keys.Modality.IMU), JointAngleSample),
+        "pressure": Collector(session, keys.sensor(device, keys.Modality.PRESSURE), PressureSample),
+        "motor": Collector(session, keys.sensor(device, keys.Modality.MOTOR), MotorPositionSample),
+        "features": Collector(session, keys.features(device), FeatureVector),
+        "learners": Collector(session, keys.learners(device), LearnerOutputs),
+        "intent": Collector(session, keys.intent(device), IntentMessage),
+        "command": Collector(session, keys.motor_command(device), MotorCommandMessage),
+    }
+    for name, collector in streams.items():
+        collector.expect(lambda _m: True, what=f"{name} flowing", timeout_s=60)
+
+    # Rate in sensor time: a 2 s window, starting 1 s after the first intent seen.
+    intents = streams["intent"]
+    start_ns = intents.seen[0].sensor_time_ns + 1_000 * MS
+    window_ns = 2_000 * MS
+    for name in ("features", "learners", "intent"):
+        streams[name].expect(
+            lambda m: m.sensor_time_ns >= start_ns + window_ns,
+            what=f"{name} past the window",
+            timeout_s=60,
+        )
+    expected_ticks = window_ns // TICK_NS
+    for name in ("features", "learners", "intent"):
+        seqs = in_window(streams[name].seen, start_ns, window_ns)
+        # DROP delivery may lose a sample on a busy machine; a 100 Hz stream loses few.
+        assert 0.95 * expected_ticks <= len(seqs) <= expected_ticks, (name, len(seqs))
+    # Motor commands flow too, one per intent the bridge accepts; it rightly refuses intents
+    # that lag the features by more than its watchdog timeout (stale_intent), so no rate here.
+    streams["command"].drain()
+    intents.drain()  # after the commands: every commanded intent is in
+    classifier = [m for m in streams["command"].seen if m.source == "classifier"]
+    assert in_window(classifier, start_ns, window_ns)
+    assert {m.seq for m in classifier} <= {m.seq for m in intents.seen}
+    # Tick k lies at k·10 ms of sensor time (up to the stream's origin).
+    origins = {m.sensor_time_ns - m.seq * TICK_NS for m in intents.seen}
+    assert len(origins) == 1, sorted(origins)[:5]
+    for collector in streams.values():
+        collector.close()
+
+    children = children_of(launcher.process.pid)
+    assert len(children) == 6, children
+    assert_stopped_cleanly(launcher, children)
+    assert_finished_recording(
+        launcher,
+        keys.sensor(device, keys.Modality.EMG),
+        keys.features(device),
+        keys.learners(device),
+        keys.intent(device),
+        keys.motor_command(device),
+    )
+
+
+# --- deployment examples -------------------------------------------------------------------
+
+DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
+
+
+@pytest.mark.parametrize("name", ["zenoh-router-clinic.json5", "zenoh-client-service.json5"])
+def test_deploy_configs_are_zenoh_configs(name: str) -> None:
+    # Config.from_file checks every key and value (ACL message kinds, TLS fields...), so a
+    # typo fails here instead of in a clinic.
+    config = zenoh.Config.from_file(str(DEPLOY / name))
+    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(config.get_json("transport/link/tls/enable_mtls")) is True

@@ -1,0 +1,427 @@
+"""The feature standardiser as a real process over a real Zenoh router: live features equal
+the offline feature stage exactly (two devices at once, through the real gateway), bad
+samples are rejected and cost nothing else, model announcements are adopted between ticks;
+and the sensor-time aligner in process."""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+from numpy.typing import NDArray
+
+from orthosis import keys
+from orthosis.datasets import roam_csv
+from orthosis.features import EmgKind, FeatureSpec, assemble_features
+from orthosis.keys import Modality
+from orthosis.messages import (
+    EmgSample,
+    Event,
+    FeatureVector,
+    JointAngleSample,
+    LabelSample,
+    Message,
+    ModelAnnouncement,
+    MotorPositionSample,
+    PressureSample,
+    SensorMessage,
+    encode,
+)
+from orthosis.methods import train
+from orthosis.model_file import Model, save_model
+from orthosis.simulation import SimulatedStreams, SimulatedSubject, calibration_recording
+from orthosis_services.bus import InputRejectedError
+from orthosis_services.gateway.pacing import RealtimePacer
+from orthosis_services.gateway.simulated_source import readings_of
+from orthosis_services.gateway.sources import EmgReading, LabelReading, Reading, ScalarReading
+from orthosis_services.standardiser.alignment import SensorTimeAligner
+from orthosis_services.standardiser.device_features import DeviceFeatures
+from tests.integration.conftest import Collector, StartService
+
+MS = 1_000_000
+Collect = Callable[[str, type[Any]], Collector[Any]]
+BLOCK = zenoh.CongestionControl.BLOCK  # the test's own bursts must not be dropped
+
+
+def model_file(
+    tmp_path: Path, method: str, emg_kind: EmgKind = "envelope", seed: int = 1
+) -> tuple[Model, Path]:
+    model = train(method, calibration_recording(seed, emg_kind=emg_kind), seed=seed)  # type: ignore[arg-type]
+    path = tmp_path / f"{method}-{emg_kind}-{seed}.json"
+    save_model(model, path)
+    return model, path
+
+
+def offline(model: Model, streams: SimulatedStreams) -> tuple[list[int], NDArray[np.float64]]:
+    """Tick indices and standardised features by the batch feature stage."""
+    names = model.feature_names
+    spec = FeatureSpec(
+        emg_kind=streams.emg_kind,
+        motor="motor" in names,
+        joint_angle="d_joint" in names,
+        pressure="d_pressure" in names,
+    )
+    features, tick_times = assemble_features(
+        spec,
+        streams.emg,
+        motor=streams.motor if spec.motor else None,
+        joint_angle=streams.joint_angle if spec.joint_angle else None,
+        pressure=streams.pressure if spec.pressure else None,
+    )
+    columns = [spec.feature_names.index(name) for name in names]
+    ticks = (tick_times // (10 * MS)).tolist()
+    return ticks, model.standardiser.transform(features[:, columns])
+
+
+def collect_features(collector: Collector[FeatureVector], last_tick: int) -> list[FeatureVector]:
+    collector.expect(lambda v: v.seq == last_tick, what=f"features of tick {last_tick}")
+    return collector.seen + collector.drain()
+
+
+def assert_features(
+    vectors: list[FeatureVector], model: Model, ticks: list[int], expected: NDArray[np.float64]
+) -> None:
+    assert [v.seq for v in vectors] == ticks
+    assert [v.sensor_time_ns for v in vectors] == [t * 10 * MS for t in ticks]
+    assert all(v.feature_names == list(model.feature_names) for v in vectors)
+    assert all(v.model_version == model.version for v in vectors)
+    # Exact: the same float operations, and JSON round-trips floats exactly.
+    assert [v.features for v in vectors] == expected.tolist()
+
+
+def start_standardiser(
+    start_service: StartService, devices: list[str], model_path: Path, *args: str
+) -> None:
+    device_args = [arg for device in devices for arg in ("--device", device)]
+    start_service(
+        "standardiser", "standardiser", devices, *device_args, "--model", str(model_path),
+        "--no-query-model", *args,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("method", "emg_kind"), [("sm-partial", "envelope"), ("se-partial", "raw")]
+)
+def test_live_features_equal_the_offline_feature_stage_for_two_devices(
+    collect: Collect, start_service: StartService, tmp_path: Path, method: str, emg_kind: EmgKind
+) -> None:
+    model, path = model_file(tmp_path, method, emg_kind)
+    d1 = collect(keys.features("d1"), FeatureVector)
+    d2 = collect(keys.features("d2"), FeatureVector)
+    start_standardiser(start_service, ["d1", "d2"], path)
+    start_service(
+        "gateway", "gateway", ["d1", "d2"], "--device", "d1", "--device", "d2", "--seed", "1",
+        "--emg-kind", emg_kind, "--duration-s", "3", "--pacing", "realtime", "--speed", "5",
+        "--wait-for", "standardiser",
+    )  # fmt: skip
+    for collector, seed in ((d1, 1), (d2, 2)):
+        ticks, expected = offline(model, SimulatedSubject(seed).session(3.0, emg_kind=emg_kind))
+        vectors = collect_features(collector, ticks[-1])
+        assert all(v.device == collector.key_expr.split("/")[1] for v in vectors)
+        assert_features(vectors, model, ticks, expected)
+
+
+class Messages:
+    """Readings of one device as the gateway's messages: one seq per topic."""
+
+    def __init__(self, device: str) -> None:
+        self.device = device
+        self.seqs: dict[str, int] = {}
+
+    def message(self, reading: Reading, **changes: Any) -> tuple[str, Message]:
+        device, time_ns = self.device, reading.sensor_time_ns
+        topic = "label" if isinstance(reading, LabelReading) else (
+            "emg" if isinstance(reading, EmgReading) else reading.modality.value
+        )  # fmt: skip
+        seq = self.seqs.get(topic, 0)
+        self.seqs[topic] = seq + 1
+        fields: dict[str, Any] = {"device": device, "seq": seq, "sensor_time_ns": time_ns}
+        key: str
+        schema: type[Message]
+        if isinstance(reading, EmgReading):
+            key, schema = keys.sensor(device, Modality.EMG), EmgSample
+            fields |= {"kind": reading.kind, "emg": list(reading.emg)}
+        elif isinstance(reading, LabelReading):
+            key, schema = keys.label(device), LabelSample
+            fields["intent"] = reading.intent
+        else:
+            key = keys.sensor(device, reading.modality)
+            scalars: dict[Modality, tuple[type[Message], str]] = {
+                Modality.MOTOR: (MotorPositionSample, "motor_position_counts"),
+                Modality.IMU: (JointAngleSample, "joint_angle_rad"),
+                Modality.PRESSURE: (PressureSample, "pressure_n"),
+            }
+            schema, field = scalars[reading.modality]
+            fields[field] = reading.value
+        return key, schema(**(fields | changes))
+
+
+class SamplePublisher(Messages):
+    """Publishes readings of one device as the gateway would."""
+
+    def __init__(self, session: zenoh.Session, device: str) -> None:
+        super().__init__(device)
+        self.session = session
+
+    def put(self, key: str, message: Message | bytes) -> None:
+        payload = message if isinstance(message, bytes) else encode(message)
+        self.session.put(key, payload, congestion_control=BLOCK)
+
+    def publish(self, readings: list[Reading]) -> None:
+        for reading in readings:
+            self.put(*self.message(reading))
+
+
+class Events:
+    def __init__(self, collect: Collect, device: str) -> None:
+        self.collector: Collector[Event] = collect(keys.events(device), Event)
+
+    def expect(self, kind: str, **details: object) -> Event:
+        return self.collector.expect(
+            lambda e: e.kind == kind and all(e.details.get(k) == v for k, v in details.items()),
+            what=f"{kind} event {details}",
+        )
+
+
+def edited(message: Message, **changes: Any) -> bytes:
+    """``message`` as JSON with fields replaced by what the schema forbids (``json`` writes
+    a float NaN as ``NaN``, which the schema refuses)."""
+    document = json.loads(encode(message))
+    return json.dumps(document | changes).encode()
+
+
+def test_bad_samples_are_rejected_counted_and_lose_nothing_else(
+    session: zenoh.Session, collect: Collect, start_service: StartService, tmp_path: Path
+) -> None:
+    model, path = model_file(tmp_path, "sm-partial")
+    features = collect(keys.features("d1"), FeatureVector)
+    events = Events(collect, "d1")
+    start_standardiser(start_service, ["d1"], path)
+    streams = SimulatedSubject(1).session(1.0)
+    publisher = SamplePublisher(session, "d1")
+    emg_key = keys.sensor("d1", Modality.EMG)
+    bad: dict[int, tuple[str, str, Callable[[EmgReading], tuple[str, Message | bytes]]]] = {
+        10: ("non_finite", "sensors/emg", lambda r: (emg_key, edited(
+            publisher.message(r)[1], emg=[float("nan"), *r.emg[1:]]))),
+        12: ("wrong_length", "sensors/emg", lambda r: (emg_key, edited(
+            publisher.message(r)[1], emg=list(r.emg[:7])))),
+        14: ("unknown_device", "sensors/emg", lambda r: (emg_key, publisher.message(
+            r, device="ghost")[1])),
+        16: ("time_went_backwards", "sensors/emg", lambda r: publisher.message(
+            r, sensor_time_ns=r.sensor_time_ns - 30 * MS)),
+        18: ("time_jump", "sensors/emg", lambda r: publisher.message(
+            r, sensor_time_ns=r.sensor_time_ns + 60_000 * MS)),
+        20: ("wrong_emg_kind", "sensors/emg", lambda r: publisher.message(r, kind="raw")),
+        22: ("time_went_backwards", "sensors/motor", lambda r: publisher.message(
+            ScalarReading(0, Modality.MOTOR, 1.0))),
+        24: ("duplicate_seq", "sensors/emg", lambda r: (emg_key, publisher.message(
+            r, seq=publisher.seqs["emg"] - 1)[1])),
+    }  # fmt: skip
+    emg_count = 0
+    for reading in readings_of(streams):
+        publisher.publish([reading])
+        if isinstance(reading, EmgReading):
+            if emg_count in bad:
+                reason, topic, make = bad[emg_count]
+                publisher.put(*make(reading))
+                event = events.expect("rejected", reason=reason, topic=topic)
+                assert event.details["count"] == 1
+            emg_count += 1
+    ticks, expected = offline(model, streams)
+    assert_features(collect_features(features, ticks[-1]), model, ticks, expected)
+
+
+def test_model_announcements_are_adopted_between_ticks_and_bad_ones_rejected(
+    session: zenoh.Session, collect: Collect, start_service: StartService, tmp_path: Path
+) -> None:
+    model, path = model_file(tmp_path, "sm-partial")
+    other, _ = model_file(tmp_path, "sm-partial", seed=2)  # other statistics, same features
+    restored = Model(other.document.model_copy(update={"model_version": 4}))
+    emg_only = train("se-partial", roam_csv.emg_only(calibration_recording(1)))
+    features = collect(keys.features("d1"), FeatureVector)
+    events = Events(collect, "d1")
+    start_standardiser(start_service, ["d1"], path)
+    streams = SimulatedSubject(1).session(1.0)
+    readings = readings_of(streams)
+    half = next(i for i, r in enumerate(readings) if r.sensor_time_ns > 500 * MS)
+    publisher = SamplePublisher(session, "d1")
+    publisher.publish(readings[:half])
+    before = collect_features(features, 50)
+
+    def announce(candidate: Model | None) -> None:
+        document = {} if candidate is None else json.loads(candidate.to_json())
+        version = 9 if candidate is None else candidate.version
+        announcement = ModelAnnouncement(
+            device="d1", model_version=version, oracle_updates=0, sensor_time_ns=500 * MS,
+            tick=50, model=document,
+        )  # fmt: skip
+        publisher.put(keys.model("d1"), announcement)
+
+    announce(None)
+    events.expect("rejected", reason="invalid_model", topic="model")
+    announce(emg_only)
+    events.expect("rejected", reason="feature_mismatch", topic="model")
+    announce(restored)
+    adopted = events.expect("model_adopted", model_version=4)
+    assert adopted.details["statistics_changed"] is True
+    publisher.publish(readings[half:])
+    ticks, expected = offline(model, streams)
+    _, unstandardised = offline(identity_model(model), streams)
+    vectors = collect_features(features, ticks[-1])
+    n = len(before)
+    assert_features(vectors[:n], model, ticks[:n], expected[:n])
+    # From the next tick on: the restored model's statistics on the same features.
+    assert_features(
+        vectors[n:], restored, ticks[n:], restored.standardiser.transform(unstandardised[n:])
+    )
+
+
+def identity_model(model: Model) -> Model:
+    """``model`` with mean 0 and scale 1: its features are the unstandardised ones."""
+    d = len(model.feature_names)
+    standardiser = {"mean": [0.0] * d, "scale": [1.0] * d}
+    return Model(
+        model.document.model_copy(
+            update={"standardiser": model.document.standardiser.model_copy(update=standardiser)}
+        )
+    )
+
+
+def test_a_silent_modality_is_reported_as_stalled(
+    session: zenoh.Session, collect: Collect, start_service: StartService, tmp_path: Path
+) -> None:
+    _, path = model_file(tmp_path, "sm-partial")
+    features = collect(keys.features("d1"), FeatureVector)
+    events = Events(collect, "d1")
+    start_standardiser(start_service, ["d1"], path, "--alignment-lateness-ms", "50")
+    streams = SimulatedSubject(1).session(10.0)
+    no_imu = [
+        r for r in readings_of(streams)
+        if not (isinstance(r, ScalarReading) and r.modality == Modality.IMU)
+    ]  # fmt: skip
+    publisher = SamplePublisher(session, "d1")
+    # Stalled takes 50 ms of sensor time behind and 50 ms of silence while the rest flows:
+    # publish like a device replayed at 10x until the event comes (or the session is over).
+    pacer, never = RealtimePacer(speed=10.0), threading.Event()
+    stalled = None
+    for reading in no_imu:
+        pacer.wait_until_due(reading.sensor_time_ns, never)
+        publisher.publish([reading])
+        if isinstance(reading, EmgReading):
+            drained = events.collector.drain()
+            stalled = next((e for e in drained if e.kind == "modality_stalled"), None)
+            if stalled is not None:
+                break
+    assert stalled is not None, "no modality_stalled event"
+    assert stalled.details == {"modality": "imu"}
+    assert stalled.severity == "warning"
+    assert features.drain() == []  # no tick without every modality the model needs
+
+
+# --- the sensor-time aligner, in process ------------------------------------------------
+
+
+@pytest.fixture
+def aligner() -> SensorTimeAligner[str]:
+    return SensorTimeAligner(["emg", "motor", "imu"], lateness_ns=100)
+
+
+def test_the_aligner_releases_in_sensor_time_order_once_every_modality_has_caught_up(
+    aligner: SensorTimeAligner[str],
+) -> None:
+    assert aligner.add("emg", 0, "e0", 0) == []  # motor and imu at 0 may still come
+    assert aligner.add("imu", 0, "i0", 1) == []
+    assert [r.item for r in aligner.add("motor", 10, "m10", 2)] == ["i0", "e0"]
+    assert aligner.add("imu", 10, "i10", 3) == []
+    assert [r.item for r in aligner.add("emg", 20, "e20", 4)] == ["m10", "i10"]
+    assert [r.item for r in aligner.add("motor", 20, "m20", 5)] == []
+    assert [r.item for r in aligner.add("imu", 20, "i20", 6)] == ["m20", "i20", "e20"]
+    assert len(aligner) == 0
+    assert aligner.stalled == frozenset()
+
+
+def test_a_modality_behind_but_not_silent_is_waited_for(aligner: SensorTimeAligner[str]) -> None:
+    # A fast replay: imu's subscription lags 500 ns of sensor time but only 5 ns of wall time.
+    for t in range(0, 500, 10):
+        aligner.add("motor", t, f"m{t}", t // 100)
+        aligner.add("emg", t, f"e{t}", t // 100)
+    assert aligner.stalled == frozenset()
+    released = aligner.add("imu", 490, "i490", 5)
+    assert [r.item for r in released][-3:] == ["m490", "i490", "e490"]
+    assert len(released) == 101
+
+
+def test_a_silent_modality_holds_the_others_back_by_the_lateness_at_most(
+    aligner: SensorTimeAligner[str],
+) -> None:
+    aligner.add("imu", 0, "i0", 0)
+    for t in (0, 50, 150):  # at 150 imu is behind, but only just
+        aligner.add("motor", t, f"m{t}", t)
+        aligner.add("emg", t, f"e{t}", t)
+    assert aligner.stalled == frozenset()
+    # Behind for 100 of arrival time: stalled, and the watermark leaves it out.
+    released = aligner.add("motor", 200, "m200", 250)
+    assert [r.item for r in released] == ["m50", "e50", "m150", "e150"]
+    assert aligner.stalled == frozenset({"imu"})
+    assert aligner.add("imu", 200, "i200", 251) == []  # it is back, and waited for again
+    assert aligner.stalled == frozenset()
+    assert [r.item for r in aligner.add("emg", 200, "e200", 252)] == ["m200", "i200", "e200"]
+
+
+# --- one device's clock rules, in process -------------------------------------------------
+
+
+def feed(
+    device: DeviceFeatures, readings: list[Reading], arrival_ns: int = 0
+) -> tuple[list[FeatureVector], list[str]]:
+    """Push readings as messages (seqs do not matter here); the ticks and notice kinds."""
+    publisher = Messages("d1")
+    vectors: list[FeatureVector] = []
+    notices: list[str] = []
+    for reading in readings:
+        if isinstance(reading, LabelReading):
+            continue
+        _, message = publisher.message(reading)
+        modality = Modality.EMG if isinstance(reading, EmgReading) else reading.modality
+        assert isinstance(message, SensorMessage)
+        outcome = device.sample(modality, message, arrival_ns)
+        vectors += outcome.features
+        notices += [notice.kind for notice in outcome.notices]
+    return vectors, notices
+
+
+def test_a_restarted_source_starts_a_new_timeline_after_a_run_of_emg_samples(
+    tmp_path: Path,
+) -> None:
+    model, _ = model_file(tmp_path, "sm-partial")
+    device = DeviceFeatures("d1", model, max_time_jump_ns=10_000 * MS)
+    streams = SimulatedSubject(1).session(1.0)
+    vectors, _ = feed(device, readings_of(streams))
+    assert vectors[-1].seq == 98
+    # The gateway restarts: its clock starts at 0 again. The first off-timeline EMG samples
+    # are rejected; the fifth in a row that keeps time starts the new timeline.
+    again = readings_of(SimulatedSubject(1).session(0.2))
+    emg = [r for r in again if isinstance(r, EmgReading)]
+    for reading in emg[:4]:
+        with pytest.raises(InputRejectedError) as error:
+            feed(device, [reading])
+        assert error.value.reason == "time_went_backwards"
+    restarted, notices = feed(device, [emg[4]])
+    assert notices == ["stream_restarted"]
+    rest = [r for r in again if r.sensor_time_ns > emg[4].sensor_time_ns]
+    vectors, _ = feed(device, rest)
+    assert vectors[0].seq == 9  # the first tick at which every modality has spoken again
+    # A sample a minute ahead is refused: no burst of six thousand ticks.
+    with pytest.raises(InputRejectedError) as error:
+        feed(device, [EmgReading(60_000 * MS, "envelope", (1.0,) * 8)])
+    assert error.value.reason == "time_jump"
+    # After a silence longer than the resync interval, a new clock is adopted at once.
+    _, notices = feed(device, [EmgReading(90_000 * MS, "envelope", (1.0,) * 8)], 2_000 * MS)
+    assert notices == ["stream_restarted"]
+    assert restarted == []
