@@ -1,0 +1,244 @@
+"""End-to-end latency of the live pipeline: a sensor sample's publication → the motor command
+it causes, at 100 Hz, with standardiser, inference, oracle, motor bridge and recorder as
+separate processes; and the same chain in one process as the baseline, in the same run.
+
+    uv run python -m tests.benchmarks.pipeline_latency [--seconds 30]
+
+This process is the sensor gateway: it publishes a simulated subject's raw 200 Hz EMG (so
+every 10 ms tick is completed by one EMG sample) plus motor, IMU and pressure samples in
+real time, and timestamps each tick-completing EMG sample just before ``put``. It also
+subscribes to features, learners, intent and motor command and timestamps arrivals, so each
+stage is measured on one monotonic clock. Arrival stamps include this process's own
+subscriber hop, the same for every stage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from orthosis import keys
+from orthosis.algorithm_config import TICK_PERIOD_NS
+from orthosis.features import FeatureAssembler, FeatureSpec, SampleStream
+from orthosis.intents import INITIAL_MOTOR_COMMAND, next_motor_command
+from orthosis.keys import Modality
+from orthosis.messages import (
+    EmgSample,
+    JointAngleSample,
+    MotorPositionSample,
+    PressureSample,
+    SensorMessage,
+    encode,
+)
+from orthosis.methods import train
+from orthosis.model_file import Model, save_model
+from orthosis.simulation import SimulatedStreams, SimulatedSubject, calibration_recording
+from orthosis.streaming import InferenceState, OracleState
+from orthosis_services.bus import BusSettings, make_zenoh_config, wait_for_presence
+from orthosis_services.launcher.process_group import ChildSpec, ProcessGroup, RestartPolicy
+from tests.integration.conftest import free_port
+
+DEVICE = "bench1"
+STAGES = ("features", "learners", "intent", "motor/command")
+WARM_UP_TICKS = 200
+
+
+def percentile_line(name: str, micros: list[float]) -> str:
+    p50, p99 = np.percentile(micros, [50, 99])
+    return (
+        f"{name:28s} p50 {p50 / 1000:6.3f} ms  p99 {p99 / 1000:6.3f} ms  "
+        f"max {max(micros) / 1000:7.3f} ms  (n={len(micros)})"
+    )
+
+
+Published = tuple[int, str, SensorMessage, bool]
+
+
+def sensor_messages(streams: SimulatedStreams) -> list[Published]:
+    """(sensor time, key, message, completes a tick) in publication order: time order, the
+    other modalities before EMG at equal times, as a gateway publishes them."""
+    ranked: list[tuple[int, int, str, SensorMessage]] = []
+    scalars: list[tuple[SampleStream, Modality, Callable[[int, int, float], SensorMessage]]] = [
+        (streams.motor, Modality.MOTOR, lambda s, t, v: MotorPositionSample(
+            device=DEVICE, seq=s, sensor_time_ns=t, motor_position_counts=v)),
+        (streams.joint_angle, Modality.IMU, lambda s, t, v: JointAngleSample(
+            device=DEVICE, seq=s, sensor_time_ns=t, joint_angle_rad=v)),
+        (streams.pressure, Modality.PRESSURE, lambda s, t, v: PressureSample(
+            device=DEVICE, seq=s, sensor_time_ns=t, pressure_n=v)),
+    ]  # fmt: skip
+    for stream, modality, build in scalars:
+        key = keys.sensor(DEVICE, modality)
+        for seq, (t, v) in enumerate(
+            zip(np.asarray(stream.times_ns), np.asarray(stream.values), strict=True)
+        ):
+            ranked.append((int(t), 0, key, build(seq, int(t), float(v))))
+    emg_key = keys.sensor(DEVICE, Modality.EMG)
+    emg_values = np.asarray(streams.emg.values)
+    for seq, t in enumerate(np.asarray(streams.emg.times_ns)):
+        frame = [float(x) for x in emg_values[seq]]
+        message = EmgSample(device=DEVICE, seq=seq, sensor_time_ns=int(t), kind="raw", emg=frame)
+        ranked.append((int(t), 1, emg_key, message))
+    ranked.sort(key=lambda item: (item[0], item[1]))
+    return [(t, key, m, rank == 1 and t % TICK_PERIOD_NS == 0) for t, rank, key, m in ranked]
+
+
+def in_process_baseline(model: Model, streams: SimulatedStreams) -> list[float]:
+    """The same chain in one process: assemble → standardise → infer → oracle → command."""
+    spec = FeatureSpec(emg_kind="raw", motor=True, joint_angle=True, pressure=True)
+    assembler = FeatureAssembler(spec)
+    config = model.document.algorithm
+    inference = InferenceState(model.ensemble, config)
+    oracle = OracleState(model.ensemble.size)
+    command = INITIAL_MOTOR_COMMAND
+    latencies = []
+    for _, _, message, _ in sensor_messages(streams):
+        started = time.perf_counter_ns()
+        if isinstance(message, EmgSample):
+            ticks = assembler.push_emg(message.sensor_time_ns, np.array(message.emg))
+            for tick in ticks:
+                x = model.standardiser.transform(tick.features)
+                out = inference.step(x, config)
+                updated = oracle.observe(
+                    inference.ensemble, x, out.filtered, out.entropies, config.oracle
+                )
+                if updated is not None:
+                    inference.adopt(updated)
+                command = next_motor_command(out.intent, command)
+            if ticks:
+                latencies.append((time.perf_counter_ns() - started) / 1000)
+        elif isinstance(message, MotorPositionSample):
+            assembler.push_motor(message.sensor_time_ns, message.motor_position_counts)
+        elif isinstance(message, JointAngleSample):
+            assembler.push_joint_angle(message.sensor_time_ns, message.joint_angle_rad)
+        elif isinstance(message, PressureSample):
+            assembler.push_pressure(message.sensor_time_ns, message.pressure_n)
+    return latencies[WARM_UP_TICKS:]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--seconds", type=float, default=30.0)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    calibration = calibration_recording(args.seed, emg_kind="raw")
+    model = train("dssm-partial", calibration, seed=args.seed)
+    streams = SimulatedSubject(args.seed).session(args.seconds, emg_kind="raw")
+    messages = sensor_messages(streams)
+    baseline = in_process_baseline(model, streams)
+
+    state = Path(tempfile.mkdtemp(prefix="orthosis-latency-"))
+    save_model(model, state / "model.json")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(
+        make_zenoh_config(BusSettings(mode="router", listen=[endpoint], connect=[]))
+    )
+    common = ["--connect", endpoint, "--device", DEVICE]
+    model_flag = ["--model", str(state / "model.json")]
+    children = {
+        "standardiser": model_flag, "inference": model_flag, "oracle": model_flag,
+        "motor_bridge": ["--model-version", "0"], "recorder": ["--directory", str(state)],
+    }  # fmt: skip
+    group = ProcessGroup(
+        [
+            ChildSpec(
+                name,
+                (sys.executable, "-m", f"orthosis_services.{name}", *common, *extra),
+                state / f"{name}.log",
+            )
+            for name, extra in children.items()
+        ],
+        policy=RestartPolicy(enabled=False),
+    )
+    arrivals: dict[str, dict[int, int]] = {stage: {} for stage in STAGES}
+    published: dict[int, int] = {}
+    try:
+        group.start()
+        with zenoh.open(
+            make_zenoh_config(BusSettings(mode="client", connect=[endpoint]))
+        ) as session:
+            wait_for_presence(
+                session, [keys.alive(DEVICE, name) for name in children], timeout_s=60
+            )
+            subscribers = []
+            for stage in STAGES:
+                table = arrivals[stage]
+
+                def on_sample(sample: zenoh.Sample, table: dict[int, int] = table) -> None:
+                    stamp = time.monotonic_ns()
+                    # Only the seq is needed: find it without a full parse on the hot path.
+                    text = sample.payload.to_bytes()
+                    start = text.index(b'"seq":') + 6
+                    end = text.index(b",", start)
+                    table.setdefault(int(text[start:end]), stamp)
+
+                subscribers.append(
+                    session.declare_subscriber(f"orthosis/{DEVICE}/{stage}", on_sample)
+                )
+            publishers = {
+                key: session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
+                for key in {m[1] for m in messages}
+            }
+            time.sleep(
+                0.5
+            )  # let the declarations propagate before the first tick (not a sync point)
+            start_wall = time.monotonic_ns()
+            for sensor_time, key, message, completes in messages:
+                due = start_wall + sensor_time
+                while (wait := due - time.monotonic_ns()) > 200_000:
+                    time.sleep(wait / 1e9 - 0.0002)
+                while time.monotonic_ns() < due:
+                    pass
+                payload = encode(message)
+                if completes:
+                    published[sensor_time // 10_000_000] = time.monotonic_ns()
+                publishers[key].put(payload)
+            deadline = time.monotonic() + 5
+            while (
+                len(arrivals["motor/command"]) < len(published) * 0.99
+                and time.monotonic() < deadline
+            ):
+                time.sleep(0.05)
+            for subscriber in subscribers:
+                subscriber.undeclare()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
+            for publisher in publishers.values():
+                publisher.undeclare()  # type: ignore[no-untyped-call]
+    finally:
+        codes = group.stop(10.0)
+        router.close()  # type: ignore[no-untyped-call]
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, python "
+        f"{platform.python_version()}; {args.seconds:.0f} s at 100 Hz, first {WARM_UP_TICKS} "
+        f"ticks dropped; exit codes {codes}"
+    )
+    ticks = sorted(t for t in published if t >= WARM_UP_TICKS)
+    previous: dict[int, int] = published
+    for stage in STAGES:
+        table = arrivals[stage]
+        hop = [(table[t] - previous[t]) / 1000 for t in ticks if t in table and t in previous]
+        total = [(table[t] - published[t]) / 1000 for t in ticks if t in table]
+        print(percentile_line(f"sensor → {stage}", total))
+        if stage != "features":
+            print(percentile_line(f"  stage hop → {stage}", hop))
+        previous = table
+    commands = arrivals["motor/command"]
+    end_to_end = [(commands[t] - published[t]) / 1000 for t in ticks if t in commands]
+    print(f"motor commands missing for {len(ticks) - len(end_to_end)} of {len(ticks)} ticks")
+    print(percentile_line("one process (baseline)", baseline))
+    ratio = statistics.median(end_to_end) / statistics.median(baseline)
+    print(f"ratio of p50s, processes / one process: {ratio:.1f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
