@@ -25,6 +25,7 @@ from orthosis.ensemble import (
     entropy,
     learner_probabilities,
     oracle_labels,
+    stack_coefficients,
     threshold_intents,
 )
 from orthosis.intents import (
@@ -75,6 +76,7 @@ class _Run:
         self.window = config.median_window_samples
         self.ensemble = ensemble
         self.coefs = ensemble.coefficients(config.covariance_regularisation)
+        self.stacked = stack_coefficients(self.coefs, ensemble.subsets, columns.shape[0])
         n = columns.shape[1]
         self.intents = np.empty(n, dtype=np.int8)
         self.commands = np.empty(n, dtype=np.int8)
@@ -139,6 +141,7 @@ class _Run:
             changed.append(i)
         self.ensemble = Ensemble(subsets=self.ensemble.subsets, learners=tuple(learners))
         self.coefs = tuple(coefs)
+        self.stacked = stack_coefficients(self.coefs, self.ensemble.subsets, self.columns.shape[0])
         self.update_ticks.append(tick)
         self.pooled = 0
         self._empty_buffers()
@@ -163,7 +166,7 @@ def run_stream(
     prefix = np.empty((ensemble.size, N_CLASSES, 0))  # raw Φ of the previous window-1 ticks
     for start in range(0, n, chunk_ticks):
         stop = min(n, start + chunk_ticks)
-        raw = learner_probabilities(run.coefs, run.ensemble.subsets, columns[:, start:stop])
+        raw = learner_probabilities(run.stacked, columns[:, start:stop])
         history = np.concatenate([prefix, raw], axis=2)  # raw Φ as the per-sample engine saw it
         offset = prefix.shape[2]
         filtered = moving_median(history, window)[:, :, offset:]
@@ -203,10 +206,8 @@ def _recompute(
     run: _Run, changed: list[int], history: Array, offset: int, position: int, start: int, stop: int
 ) -> None:
     """Overwrite the changed learners' raw Φ for the rest of the chunk with the new model's."""
-    coefs = tuple(run.coefs[i] for i in changed)
-    subsets = tuple(run.ensemble.subsets[i] for i in changed)
     history[changed, :, offset + position :] = learner_probabilities(
-        coefs, subsets, run.columns[:, start + position : stop]
+        run.stacked.rows(changed), run.columns[:, start + position : stop]
     )
 
 

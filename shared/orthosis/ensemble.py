@@ -52,6 +52,10 @@ class Ensemble:
     def coefficients(self, regularisation: float) -> tuple[DiscriminantCoefficients, ...]:
         return tuple(linear_discriminant.coefficients(x, regularisation) for x in self.learners)
 
+    def stacked(self, regularisation: float) -> StackedCoefficients:
+        n_features = max(max(subset) for subset in self.subsets) + 1
+        return stack_coefficients(self.coefficients(regularisation), self.subsets, n_features)
+
 
 def fit_ensemble(
     features: Array, labels: NDArray[np.integer], subsets: Sequence[Sequence[int]]
@@ -96,14 +100,50 @@ def random_subsets(
     return tuple(subsets)
 
 
-def learner_probabilities(
-    coefs: Sequence[DiscriminantCoefficients], subsets: Subsets, features: Array
-) -> Array:
-    """Raw Φⁱ of every learner: standardised ``features`` (d, m) → (η, 3, m)."""
-    out = np.empty((len(coefs), N_CLASSES, features.shape[1]))
+@dataclass(frozen=True)
+class StackedCoefficients:
+    """Every learner's discriminant in one dense tensor, built once per model version:
+    ``weights`` (η, 3, d) — zero outside the learner's subset — ``intercepts`` (η, 3, 1), and
+    ``used`` the feature indices any learner reads."""
+
+    weights: Array
+    intercepts: Array
+    used: NDArray[np.int64]
+
+    def rows(self, learners: Sequence[int]) -> StackedCoefficients:
+        """The same for a subset of the learners (to recompute only those)."""
+        index = list(learners)
+        weights = self.weights[index]
+        return StackedCoefficients(
+            weights, self.intercepts[index], np.flatnonzero(weights.any(axis=(0, 1)))
+        )
+
+
+def stack_coefficients(
+    coefs: Sequence[DiscriminantCoefficients], subsets: Subsets, n_features: int
+) -> StackedCoefficients:
+    weights = np.zeros((len(coefs), N_CLASSES, n_features))
+    intercepts = np.empty((len(coefs), N_CLASSES, 1))
     for i, (coef, subset) in enumerate(zip(coefs, subsets, strict=True)):
-        out[i] = linear_discriminant.class_probabilities(coef, features[list(subset)])
-    return out
+        weights[i][:, list(subset)] = coef.weights.T
+        intercepts[i, :, 0] = coef.intercepts
+    return StackedCoefficients(weights, intercepts, np.flatnonzero(weights.any(axis=(0, 1))))
+
+
+def learner_probabilities(stacked: StackedCoefficients, features: Array) -> Array:
+    """Raw Φⁱ of every learner: standardised ``features`` (d, m) → (η, 3, m).
+
+    All learners at once, summing feature by feature with element-wise operations only, so
+    one tick and a chunk give bit-identical results (a BLAS product's summation order may
+    depend on the batch size); a zero weight outside a learner's subset adds nothing.
+    """
+    scores = np.repeat(stacked.intercepts, features.shape[1], axis=2)
+    for j in stacked.used:
+        scores += stacked.weights[:, :, j, None] * features[j]
+    scores -= np.maximum(np.maximum(scores[:, 0], scores[:, 1]), scores[:, 2])[:, None]
+    np.exp(scores, out=scores)
+    scores /= (scores[:, 0] + scores[:, 1] + scores[:, 2])[:, None]
+    return scores
 
 
 def entropy(filtered: Array) -> Array:

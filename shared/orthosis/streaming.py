@@ -33,7 +33,7 @@ from orthosis.intents import (
     MotorCommand,
     next_motor_command,
 )
-from orthosis.linear_discriminant import DiscriminantCoefficients, update
+from orthosis.linear_discriminant import update
 from orthosis.model_file import LearnerDocument, ensemble_from_documents, ensemble_to_documents
 
 Array = NDArray[np.float64]
@@ -63,8 +63,8 @@ class InferenceState:
         self.intent = INITIAL_INTENT
         self.command = INITIAL_MOTOR_COMMAND
         self.ensemble = ensemble
-        self._coefficients = ensemble.coefficients(config.covariance_regularisation)
         self._regularisation = config.covariance_regularisation
+        self._stacked = ensemble.stacked(self._regularisation)
 
     def adopt(self, ensemble: Ensemble) -> None:
         """Swap in an updated ensemble between ticks; the raw history stays, as in the paper."""
@@ -74,15 +74,11 @@ class InferenceState:
                 f"got {ensemble.subsets}, running {self.ensemble.subsets}"
             )
         self.ensemble = ensemble
-        self._coefficients = ensemble.coefficients(self._regularisation)
-
-    @property
-    def coefficients(self) -> tuple[DiscriminantCoefficients, ...]:
-        return self._coefficients
+        self._stacked = ensemble.stacked(self._regularisation)
 
     def step(self, features: Array, config: AlgorithmConfig) -> TickOutput:
         """One tick on the standardised feature vector ``features`` (d,)."""
-        raw = learner_probabilities(self._coefficients, self.ensemble.subsets, features[:, None])
+        raw = learner_probabilities(self._stacked, features[:, None])
         self.history[:, :, self.position] = raw[:, :, 0]
         self.position = (self.position + 1) % self.window
         self.filled = min(self.filled + 1, self.window)

@@ -129,6 +129,13 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--mode",
+        choices=["client", "peer"],
+        default="client",
+        help="Zenoh mode of the services: clients route every sample through the router; "
+        "peers learn each other from it (gossip) and connect directly",
+    )
     args = parser.parse_args()
 
     calibration = calibration_recording(args.seed, emg_kind="raw")
@@ -143,7 +150,9 @@ def main() -> int:
     router = zenoh.open(
         make_zenoh_config(BusSettings(mode="router", listen=[endpoint], connect=[]))
     )
-    common = ["--connect", endpoint, "--device", DEVICE]
+    common = ["--connect", endpoint, "--device", DEVICE, "--mode", args.mode]
+    if args.mode == "peer":
+        common += ["--listen", "tcp/127.0.0.1:0"]
     model_flag = ["--model", str(state / "model.json")]
     children = {
         "standardiser": model_flag, "inference": model_flag, "oracle": model_flag,
@@ -219,7 +228,7 @@ def main() -> int:
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, python "
         f"{platform.python_version()}; {args.seconds:.0f} s at 100 Hz, first {WARM_UP_TICKS} "
-        f"ticks dropped; exit codes {codes}"
+        f"ticks dropped; services in {args.mode} mode; exit codes {codes}"
     )
     ticks = sorted(t for t in published if t >= WARM_UP_TICKS)
     previous: dict[int, int] = published
