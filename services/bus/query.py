@@ -2,6 +2,10 @@
 
 A ``get()`` right after start-up can return nothing (zenoh#2516), and the queryable's service
 may start later than ours, so the query is retried a few times. Run it in a thread of yours.
+
+``query_into`` makes a default ``get``: for a key that several services serve with possibly
+different values (``keys.model``: inference and oracle) it returns one arbitrary reply; ask
+every queryable there instead (``model_source.fetch_announcements``).
 """
 
 from __future__ import annotations

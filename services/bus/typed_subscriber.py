@@ -6,7 +6,12 @@ An ``Inbox`` merges any number of subscriptions into one bounded queue; the work
 and calls each subscription's handler with a ``Received`` message. Before a handler sees a
 message the inbox has checked: payload size, schema (``orthosis.messages.decode``), that the
 message's ``device`` is the device of the key it arrived on, and — for messages with ``seq``
-— that it is neither duplicated nor out of order per concrete key (``SequenceGuard``).
+— that it is neither duplicated nor out of order per concrete key (``SequenceGuard``). A
+message's ``seq`` is consumed only once its handler accepted it (returned without raising
+``InputRejectedError``), so a corrected resend of a refused message is not a duplicate.
+
+``Inbox.mailbox`` makes a subscription that only ``offer`` feeds (no Zenoh subscriber): for
+replies to a query that must be handled differently from live samples of the same key.
 """
 
 from __future__ import annotations
@@ -141,6 +146,20 @@ class Inbox:
         self._pumps.append(ChannelPump(subscriber, sink, name=f"pump {key_expr}"))
         return subscription
 
+    def mailbox(
+        self,
+        key_expr: str,
+        schema: type[M],
+        handler: Callable[[Received[M]], None],
+        *,
+        precedence: Precedence = Precedence.NORMAL,
+        max_payload_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES,
+    ) -> Subscription[M]:
+        """A subscription that nothing on the bus feeds: only its ``offer``, e.g. with the
+        replies to a query on ``key_expr``. They are validated and handled in the worker thread
+        like samples, but by ``handler`` (a reply can be older than a sample handled since)."""
+        return Subscription(self, key_expr, schema, handler, precedence, max_payload_bytes)
+
     def dispatch(self, timeout_s: float, *, max_batch: int = 256) -> int:
         """Wait up to ``timeout_s`` for input, then handle what is queued (at most
         ``max_batch``); return how many samples were handled, rejected ones included."""
@@ -229,6 +248,9 @@ class Inbox:
             subscription.handler(Received(key, topic, device, message, pending.received_ns))
         except InputRejectedError as rejected:
             reject(device, topic, rejected.reason, rejected.text, sensor_time_ns=sensor_time_ns)
+            return
+        if seq is not None:
+            self.sequence.commit(key, seq, sensor_time_ns, pending.received_ns)
 
 
 def _device_or_none(key: str) -> str | None:

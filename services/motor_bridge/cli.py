@@ -45,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     parser.add_argument(
         "--query-model", action=argparse.BooleanOptionalAction,
-        help="query keys.model for the current version at start-up (on)",
+        help="ask the keys.model queryables for their versions at start-up and when an intent "
+        "of a not yet announced version arrives (on)",
     )  # fmt: skip
     add_service_arguments(parser)
     return parser

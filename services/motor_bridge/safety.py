@@ -25,11 +25,30 @@ Accepted model versions are the two most recently known: the ``--model-version``
 and the versions announced on ``keys.model(device)``. The previous one stays accepted because
 the inference service adopts an update between ticks, so intents of the old model may still
 arrive just after the announcement; an intent of any older or never-announced version comes
-from a service out of step with the system and is rejected.
+from a service out of step with the system and is rejected. A version that a queryable
+reports (``model_reported``: the start-up query, or one made while intents are held) is taken
+only if it is newer than the current one, because a reply may be older than an announcement
+handled meanwhile; announcements themselves are taken in the order they arrive.
+
+**Held intents.** An intent of the *next* version (exactly one above the current one) can
+overtake that version's announcement: the two travel different paths at different priorities.
+Rejecting it would make a lockstep gateway, which waits for the command of every tick, stall.
+So such an intent is *held*, for at most ``watchdog_timeout_s`` from its arrival, and every
+intent arriving after it is held behind it, so that intents are still handled in order. While
+intents are held nothing about the motor changes: a held intent is not fresh, so the
+watchdog keeps running on wall time and may hold the motor meanwhile. When the version is
+announced (or reported), the held intents are handled in arrival order exactly as if they had
+just arrived — accepted-version and staleness checks included — each giving its command. When
+the deadline of the first held intent passes with its version still unknown, it is rejected
+(``unknown_model_version``: counted and reported like any rejection) and the ones behind it
+are looked at in turn. An intent of any other unknown version is rejected at once, and at most
+``MAX_HELD_INTENTS`` are held. The motor therefore never moves on an unknown version, and an
+announcement that comes at most the timeout after the intent costs no command.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -41,6 +60,9 @@ from orthosis_services.motor_bridge.motor_driver import MotorReading
 Source = Literal["classifier", "override", "watchdog"]
 Severity = Literal["info", "warning", "error"]
 _OverrideState = Literal["none", "pressed", "released"]
+
+MAX_HELD_INTENTS = 1024
+"""At most this many intents wait for their model version (10 s of intents at 100 Hz)."""
 
 
 @dataclass(frozen=True)
@@ -110,15 +132,28 @@ class SafetyEvent:
 
 @dataclass(frozen=True)
 class Rejection:
+    """An intent refused; ``sensor_time_ns`` is the intent's."""
+
     reason: str
     text: str
+    sensor_time_ns: int | None = None
 
 
 @dataclass(frozen=True)
 class Outcome:
+    """What one input leads to. An intent gives a ``decision``, a ``rejection``, or neither
+    with ``held`` set (it waits for its model version, see the module docstring)."""
+
     decision: CommandDecision | None = None
     events: tuple[SafetyEvent, ...] = ()
     rejection: Rejection | None = None
+    held: bool = False
+
+
+@dataclass(frozen=True)
+class _HeldIntent:
+    message: IntentMessage
+    received_ns: int
 
 
 class MotorSafety:
@@ -144,6 +179,7 @@ class MotorSafety:
         self._last_received_ns: int | None = None
         self._last_model_version: int | None = None
         self._latest_feature_time_ns: int | None = None
+        self._held: deque[_HeldIntent] = deque()
         self._behaviour = self._effective()
 
     @property
@@ -159,16 +195,49 @@ class MotorSafety:
         return frozenset(v for v in (self._current_model, self._previous_model) if v is not None)
 
     @property
+    def held_intents(self) -> int:
+        """How many intents wait for their model version."""
+        return len(self._held)
+
+    @property
     def sensor_time_ns(self) -> int:
         """The newest sensor time this device's inputs have shown (0 before any)."""
         times = [t for t in (self._latest_feature_time_ns, self._last_sensor_time_ns) if t]
         return max(times, default=0)
 
     def intent(self, message: IntentMessage, *, received_ns: int, now_ns: int) -> Outcome:
-        """One intent; always a decision unless rejected."""
-        rejection = self._check_intent(message, received_ns, now_ns)
+        """One intent: a decision, a rejection, or held for its model version."""
+        version = message.model_version
+        if version not in self.accepted_model_versions and not self._is_next(version):
+            return Outcome(rejection=self._unknown_version(message, ""))
+        rejection = self._stale(message, received_ns, now_ns)
         if rejection is not None:
             return Outcome(rejection=rejection)
+        if not self._held and version in self.accepted_model_versions:
+            return self._accept(message, received_ns)
+        if len(self._held) >= MAX_HELD_INTENTS:
+            return Outcome(
+                rejection=Rejection(
+                    "too_many_held_intents",
+                    f"seq {message.seq}: {len(self._held)} intents already wait for model "
+                    f"version {self._held[0].message.model_version}",
+                    message.sensor_time_ns,
+                )
+            )
+        self._held.append(_HeldIntent(message, received_ns))
+        if len(self._held) > 1:
+            return Outcome(held=True)
+        timeout_ms = self.settings.watchdog_timeout_s * 1e3
+        event = SafetyEvent(
+            "intents_held",
+            "info",
+            f"holding seq {message.seq} for at most {timeout_ms:g} ms: its model version "
+            f"{version} is not announced yet",
+            {"seq": message.seq, "model_version": version},
+        )
+        return Outcome(events=(event,), held=True)
+
+    def _accept(self, message: IntentMessage, received_ns: int) -> Outcome:
         was_holding = self._behaviour.hold
         self._last_seq, self._last_sensor_time_ns = message.seq, message.sensor_time_ns
         self._last_received_ns, self._last_model_version = received_ns, message.model_version
@@ -194,13 +263,17 @@ class MotorSafety:
             return self._expire(f"no intent for {lag_ms:.0f} ms of sensor time", "sensor_time")
         return Outcome()
 
-    def tick(self, now_ns: int) -> Outcome:
-        """The wall-time watchdog; call it every loop with the monotonic clock."""
+    def tick(self, now_ns: int) -> tuple[Outcome, ...]:
+        """Call every loop with the monotonic clock: held intents whose deadline passed, then
+        the wall-time watchdog."""
+        outcomes = self._release_held(now_ns)
         last = self._last_received_ns
         timeout = self.settings.watchdog_timeout_ns
         if self._fresh and last is not None and now_ns - last > timeout:
-            return self._expire(f"no intent for {(now_ns - last) / 1e6:.0f} ms", "wall_time")
-        return Outcome()
+            expired = self._expire(f"no intent for {(now_ns - last) / 1e6:.0f} ms", "wall_time")
+            if expired != Outcome():  # not masked by the override
+                outcomes.append(expired)
+        return tuple(outcomes)
 
     def override(self, message: Override) -> Outcome:
         if message.pressed and self._override != "pressed":
@@ -218,21 +291,32 @@ class MotorSafety:
             return Outcome()  # a repeat of the current state changes nothing
         return self._apply((event,))
 
-    def model(self, model_version: int) -> Outcome:
+    def model(self, model_version: int, *, now_ns: int) -> tuple[Outcome, ...]:
+        """An announced version becomes the current one; then the intents held for it."""
         if model_version == self._current_model:
-            return Outcome()
+            return ()
         self._previous_model, self._current_model = self._current_model, model_version
+        released = self._release_held(now_ns)
         accepted = sorted(self.accepted_model_versions)
-        return Outcome(
-            events=(
-                SafetyEvent(
-                    "model_accepted",
-                    "info",
-                    f"model version {model_version} accepted (accepting {accepted})",
-                    {"model_version": model_version, "accepted_model_versions": accepted},
-                ),
-            )
+        event = SafetyEvent(
+            "model_accepted",
+            "info",
+            f"model version {model_version} accepted (accepting {accepted})",
+            {
+                "model_version": model_version,
+                "accepted_model_versions": accepted,
+                "released_intents": len(released),
+            },
         )
+        return (Outcome(events=(event,)), *released)
+
+    def model_reported(self, model_version: int, *, now_ns: int) -> tuple[Outcome, ...]:
+        """A version a queryable reports as current: taken like an announcement if it is newer
+        than the current version, else ignored (announced meanwhile, or a lagging service)."""
+        current = self._current_model
+        if current is not None and model_version <= current:
+            return ()
+        return self.model(model_version, now_ns=now_ns)
 
     def reading(self, reading: MotorReading) -> Outcome:
         """A motor reading, checked against the motion limits."""
@@ -245,21 +329,49 @@ class MotorSafety:
             return self._apply((SafetyEvent("motion_limit_cleared", "info", "back within limits"),))
         return Outcome()
 
-    def _check_intent(
-        self, message: IntentMessage, received_ns: int, now_ns: int
-    ) -> Rejection | None:
+    def _is_next(self, model_version: int) -> bool:
+        return self._current_model is not None and model_version == self._current_model + 1
+
+    def _release_held(self, now_ns: int) -> list[Outcome]:
+        """Handle held intents from the first on, while each is of an accepted version or
+        past its deadline; stop at the first that may still wait."""
+        outcomes = []
         timeout = self.settings.watchdog_timeout_ns
-        accepted = self.accepted_model_versions
-        if message.model_version not in accepted:
-            return Rejection(
-                "unknown_model_version",
-                f"model_version {message.model_version} is not accepted "
-                f"(accepting {sorted(accepted) or 'none yet'})",
+        while self._held:
+            first = self._held[0]
+            message, version = first.message, first.message.model_version
+            accepted = version in self.accepted_model_versions
+            if not accepted and self._is_next(version) and now_ns - first.received_ns <= timeout:
+                break
+            self._held.popleft()
+            if not accepted:
+                waited = f" within {(now_ns - first.received_ns) / 1e6:.0f} ms"
+                outcomes.append(Outcome(rejection=self._unknown_version(message, waited)))
+                continue
+            rejection = self._stale(message, first.received_ns, now_ns)
+            outcomes.append(
+                Outcome(rejection=rejection)
+                if rejection is not None
+                else self._accept(message, first.received_ns)
             )
+        return outcomes
+
+    def _unknown_version(self, message: IntentMessage, waited: str) -> Rejection:
+        announced = f" (not announced{waited})" if waited else ""
+        return Rejection(
+            "unknown_model_version",
+            f"model_version {message.model_version} of seq {message.seq} is not accepted"
+            f"{announced}; accepting {sorted(self.accepted_model_versions) or 'none yet'}",
+            message.sensor_time_ns,
+        )
+
+    def _stale(self, message: IntentMessage, received_ns: int, now_ns: int) -> Rejection | None:
+        timeout = self.settings.watchdog_timeout_ns
         if now_ns - received_ns > timeout:
             return Rejection(
                 "stale_intent",
                 f"seq {message.seq} waited {(now_ns - received_ns) / 1e6:.0f} ms before processing",
+                message.sensor_time_ns,
             )
         latest = self._latest_feature_time_ns
         if latest is not None and latest - message.sensor_time_ns > timeout:
@@ -267,6 +379,7 @@ class MotorSafety:
                 "stale_intent",
                 f"seq {message.seq} is {(latest - message.sensor_time_ns) / 1e6:.0f} ms of "
                 "sensor time behind the feature stream",
+                message.sensor_time_ns,
             )
         return None
 

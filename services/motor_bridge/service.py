@@ -4,7 +4,9 @@ Per device it subscribes to ``intent``, ``override``, ``model`` and ``features``
 clock of the sensor-time watchdog), drives a ``MotorDriver`` as ``MotorSafety`` decides, and
 publishes a ``MotorCommandMessage`` per processed intent and per safety action, a
 ``MotorState`` at ``state_rate_hz`` and ``Event``s. All of it runs in the thread calling
-``serve``; devices share nothing but the session.
+``serve``; devices share nothing but the session. With ``query_model`` it asks the model
+queryables for the versions they run at start-up, and again when an intent of a version not
+announced yet arrives (``ModelVersionQuery``).
 """
 
 from __future__ import annotations
@@ -39,8 +41,8 @@ from orthosis_services.bus import (
     SequenceGuard,
     Subscription,
     TypedPublisher,
-    query_into,
 )
+from orthosis_services.motor_bridge.model_query import ModelVersionQuery
 from orthosis_services.motor_bridge.motor_driver import MotorDriver, SimulatedMotor
 from orthosis_services.motor_bridge.safety import (
     MotionLimits,
@@ -53,6 +55,11 @@ from orthosis_services.motor_bridge.settings import MotorBridgeSettings
 logger = logging.getLogger(__name__)
 
 SERVICE = "motor_bridge"
+
+# At start-up the other services may come up after the bridge: keep asking for ~5 s.
+STARTUP_QUERY_ATTEMPTS, STARTUP_QUERY_RETRY_S = 10, 0.5
+# While intents are held the version exists already (inference serves what it runs).
+HELD_QUERY_ATTEMPTS, HELD_QUERY_RETRY_S = 3, 0.05
 
 DriverFactory = Callable[[str, int], MotorDriver]
 """Makes the driver of a device, given the device id and the bridge's clock at start (ns)."""
@@ -72,11 +79,14 @@ class DeviceBridge:
         safety: MotorSafety,
         driver: MotorDriver,
         publish_event: Callable[[Event], None],
+        reporter: RejectionReporter,
         clock_ns: Callable[[], int],
     ) -> None:
         self.device = device
         self.safety = safety
         self.driver = driver
+        self.model_query: ModelVersionQuery | None = None  # set when the bridge may query
+        self._reporter = reporter
         self._publish_event = publish_event
         self._clock_ns = clock_ns
         self._commands = TypedPublisher(
@@ -97,14 +107,26 @@ class DeviceBridge:
             received.message, received_ns=received.received_ns, now_ns=self._clock_ns()
         )
         if outcome.rejection is not None:
+            # Raised, not reported here: the inbox then does not consume the intent's seq.
             raise InputRejectedError(outcome.rejection.reason, outcome.rejection.text)
         self._apply(outcome)
+        if outcome.held and self.safety.held_intents == 1 and self.model_query is not None:
+            # The announcement may have been lost (a full inbox drops it): ask for the version.
+            self.model_query.start(
+                attempts=HELD_QUERY_ATTEMPTS, retry_interval_s=HELD_QUERY_RETRY_S
+            )
 
     def on_override(self, received: Received[Override]) -> None:
         self._apply(self.safety.override(received.message))
 
     def on_model(self, received: Received[ModelAnnouncement]) -> None:
-        self._apply(self.safety.model(received.message.model_version))
+        """An announcement on ``keys.model``."""
+        self._apply_all(self.safety.model(received.message.model_version, now_ns=self._clock_ns()))
+
+    def on_model_reply(self, received: Received[ModelAnnouncement]) -> None:
+        """A queryable's reply: what it runs, possibly older than an announcement since."""
+        version = received.message.model_version
+        self._apply_all(self.safety.model_reported(version, now_ns=self._clock_ns()))
 
     def on_features(self, received: Received[FeatureVector]) -> None:
         self._apply(self.safety.features(received.message.sensor_time_ns))
@@ -113,7 +135,7 @@ class DeviceBridge:
         """Advance the motor, check its reading and the wall-time watchdog."""
         self.driver.update(now_ns)
         self._apply(self.safety.reading(self.driver.read()))
-        self._apply(self.safety.tick(now_ns))
+        self._apply_all(self.safety.tick(now_ns))
 
     def publish_state(self) -> None:
         reading = self.driver.read()
@@ -133,7 +155,17 @@ class DeviceBridge:
         )
         self._state_seq += 1
 
+    def _apply_all(self, outcomes: tuple[Outcome, ...]) -> None:
+        for outcome in outcomes:
+            self._apply(outcome)
+
     def _apply(self, outcome: Outcome) -> None:
+        rejection = outcome.rejection
+        if rejection is not None:  # of a held intent: no inbox handler to raise into
+            self._reporter.reject(
+                self.device, "intent", rejection.reason, rejection.text,
+                sensor_time_ns=rejection.sensor_time_ns,
+            )  # fmt: skip
         decision = outcome.decision
         if decision is not None:
             behaviour = decision.behaviour
@@ -202,20 +234,29 @@ class MotorBridge:
                     sequence=SequenceGuard(resync_after_s=settings.resync_after_s),
                 )
             )
-            bridges = [self._device_bridge(device, publish_event) for device in settings.devices]
-            queries: list[threading.Thread] = []
+            bridges = [
+                self._device_bridge(device, publish_event, reporter) for device in settings.devices
+            ]
             for bridge in bridges:
                 stack.callback(bridge.close)
-                models = self._subscribe(inbox, bridge)
+                replies = self._subscribe(inbox, bridge)
                 if settings.query_model:
-                    queries.append(self._start_model_query(bridge.device, models, stop))
+                    bridge.model_query = ModelVersionQuery(
+                        self._session, bridge.device, replies, stop=stop
+                    )
+                    bridge.model_query.start(
+                        attempts=STARTUP_QUERY_ATTEMPTS, retry_interval_s=STARTUP_QUERY_RETRY_S
+                    )
             stack.enter_context(Presence(self._session, SERVICE, settings.devices))
             logger.info("%s ready for devices %s", SERVICE, ", ".join(settings.devices))
             self._loop(inbox, bridges, reporter, stop)
-            for thread in queries:
-                thread.join()
+            for bridge in bridges:
+                if bridge.model_query is not None:
+                    bridge.model_query.join()
 
-    def _device_bridge(self, device: str, publish_event: Callable[[Event], None]) -> DeviceBridge:
+    def _device_bridge(
+        self, device: str, publish_event: Callable[[Event], None], reporter: RejectionReporter
+    ) -> DeviceBridge:
         settings = self._settings
         safety = MotorSafety(
             SafetySettings(watchdog_timeout_s=settings.watchdog_timeout_ms / 1e3),
@@ -227,36 +268,22 @@ class MotorBridge:
             model_version=settings.model_version,
         )
         driver = self._driver_factory(device, self._clock_ns())
-        return DeviceBridge(self._session, device, safety, driver, publish_event, self._clock_ns)
+        return DeviceBridge(
+            self._session, device, safety, driver, publish_event, reporter, self._clock_ns
+        )
 
     @staticmethod
     def _subscribe(inbox: Inbox, bridge: DeviceBridge) -> Subscription[ModelAnnouncement]:
-        """Subscribe to the device's inputs; return the model subscription."""
+        """Subscribe to the device's inputs; return the mailbox for model query replies."""
         device, urgent = bridge.device, Precedence.URGENT
         # Override and model first when input queues up: both change what an intent means.
         inbox.subscribe(keys.override(device), Override, bridge.on_override, precedence=urgent)
-        models = inbox.subscribe(
-            keys.model(device), ModelAnnouncement, bridge.on_model, precedence=urgent
-        )
+        inbox.subscribe(keys.model(device), ModelAnnouncement, bridge.on_model, precedence=urgent)
         inbox.subscribe(keys.intent(device), IntentMessage, bridge.on_intent)
         inbox.subscribe(keys.features(device), FeatureVector, bridge.on_features)
-        return models
-
-    def _start_model_query(
-        self, device: str, models: Subscription[ModelAnnouncement], stop: threading.Event
-    ) -> threading.Thread:
-        """Ask the model queryable (oracle / inference) for the current version, in the
-        background: a restarted bridge then accepts the model the system already runs. The
-        replies go through the inbox, validated like any announcement."""
-        thread = threading.Thread(
-            target=query_into,
-            args=(self._session, keys.model(device), models),
-            kwargs={"stop": stop},
-            name=f"model query {device}",
-            daemon=True,
+        return inbox.mailbox(
+            keys.model(device), ModelAnnouncement, bridge.on_model_reply, precedence=urgent
         )
-        thread.start()
-        return thread
 
     def _loop(
         self,

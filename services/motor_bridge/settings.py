@@ -33,7 +33,9 @@ class MotorBridgeSettings(BaseSettings):
         1.0, gt=0.0, description="silence after which a stream may restart its numbering"
     )
     query_model: bool = Field(
-        True, description="ask the model queryable for the current version at start-up"
+        True,
+        description="ask the model queryables for their versions at start-up and when an "
+        "intent of a not yet announced version is held",
     )
     min_position_counts: float = -200.0
     max_position_counts: float = 5_600.0

@@ -1,6 +1,7 @@
 """Fixtures for tests over real Zenoh: an embedded router on a free loopback port (multicast
 scouting off), plain client sessions, collectors that wait on what services publish, and real
-service subprocesses that are waited for by liveliness token and stopped with SIGTERM."""
+service subprocesses that are waited for by liveliness token and stopped with SIGTERM (or
+killed and restarted on purpose)."""
 
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from orthosis_services.bus import (
     make_zenoh_config,
     wait_for_presence,
 )
+from orthosis_services.bus.channel_pump import ChannelPump
 
 M = TypeVar("M", bound=Message)
 
@@ -138,6 +140,45 @@ def collect(session: zenoh.Session) -> Iterator[Callable[[str, type[M]], Collect
         collector.close()
 
 
+def wait_for_absence(session: zenoh.Session, token_keys: list[str], timeout_s: float) -> None:
+    """Block until none of ``token_keys`` has a liveliness token; fail after ``timeout_s``."""
+    deletions: queue.Queue[str] = queue.Queue()
+
+    def on_change(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            deletions.put(str(sample.key_expr))
+
+    liveliness = session.liveliness()
+    pumps = [
+        ChannelPump(
+            liveliness.declare_subscriber(key, zenoh.handlers.FifoChannel(64)),
+            on_change,
+            name=f"absence {key}",
+        )
+        for key in token_keys
+    ]
+    try:
+        # Declared before asking, so that a token vanishing in between is not missed.
+        present = {
+            str(reply.ok.key_expr)
+            for key in token_keys
+            for reply in liveliness.get(key, timeout=timeout_s)
+            if reply.ok is not None
+        }
+        deadline = time.monotonic() + timeout_s
+        while present:
+            remaining = deadline - time.monotonic()
+            try:
+                present.discard(deletions.get(timeout=max(remaining, 0.0)))
+            except queue.Empty:
+                raise AssertionError(
+                    f"liveliness tokens still present after {timeout_s:g} s: {sorted(present)}"
+                ) from None
+    finally:
+        for pump in pumps:
+            pump.close()
+
+
 @dataclass
 class ServiceProcess:
     """A service started as a real OS process."""
@@ -146,9 +187,45 @@ class ServiceProcess:
     process: subprocess.Popen[bytes]
     log_path: Path
     exit_code: int | None = field(default=None)
+    #: Killed on purpose with ``kill()``: teardown does not count its exit as a failure.
+    killed: bool = field(default=False)
+    #: Set by ``start_service``: start the same command again, and wait for its readiness.
+    launch: Callable[[], subprocess.Popen[bytes]] | None = field(default=None, repr=False)
+    wait_ready: Callable[[ServiceProcess], None] | None = field(default=None, repr=False)
+    wait_gone: Callable[[], None] | None = field(default=None, repr=False)
 
     def log(self) -> str:
         return self.log_path.read_text(errors="replace")
+
+    def kill(self) -> int:
+        """SIGKILL on purpose (a crash, a power cut), wait for the exit and, if started by
+        ``start_service``, for its liveliness tokens to vanish. Teardown does not count this
+        exit as a failure — but a process that had already exited is not marked: its own exit
+        code still counts."""
+        if self.exit_code is None:
+            if self.process.poll() is None:
+                self.process.kill()
+                self.killed = True
+            self.exit_code = self.process.wait(STOP_TIMEOUT_S)
+        if self.killed and self.wait_gone is not None:
+            self.wait_gone()
+        return self.exit_code
+
+    def restart(self) -> None:
+        """Start the same command again (after ``kill()`` or ``stop()``; a running process is
+        stopped first), appending to the same log, and wait until it is ready again. The
+        previous run must have ended with 0 unless it was killed on purpose."""
+        if self.launch is None or self.wait_ready is None or self.wait_gone is None:
+            raise RuntimeError(f"{self.name} was not started by start_service: cannot restart")
+        code = self.stop()
+        if code != 0 and not self.killed:
+            raise AssertionError(f"{self.name} exited with {code} before a restart:\n{self.log()}")
+        self.wait_gone()  # else the old tokens could pass for the new process's readiness
+        with self.log_path.open("ab") as log:
+            log.write(f"--- {self.name} restarted ---\n".encode())
+        self.process = self.launch()
+        self.exit_code, self.killed = None, False
+        self.wait_ready(self)
 
     def stop(self) -> int:
         """SIGTERM, then wait for the exit code (killing only if it hangs, which fails)."""
@@ -189,31 +266,44 @@ def start_service(
             router_endpoint,
             *args,
         ]
-        with log_path.open("wb") as log:
-            process = subprocess.Popen(
-                command, stdout=log, stderr=subprocess.STDOUT, env=environment
-            )
-        service_process = ServiceProcess(service, process, log_path)
-        started.append(service_process)
         wanted = [keys.alive(device, service) for device in devices]
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        while True:
-            # Short waits, so that a process dying at start-up fails the test at once.
-            try:
-                wait_for_presence(session, wanted, timeout_s=1.0)
-                return service_process
-            except PresenceTimeoutError as error:
-                if process.poll() is not None or time.monotonic() > deadline:
-                    service_process.stop()
-                    raise AssertionError(
-                        f"{service} not ready ({error}); exit code {process.poll()}; "
-                        f"log:\n{service_process.log()}"
-                    ) from None
+
+        def launch() -> subprocess.Popen[bytes]:
+            with log_path.open("ab") as log:
+                return subprocess.Popen(
+                    command, stdout=log, stderr=subprocess.STDOUT, env=environment
+                )
+
+        def wait_ready(service_process: ServiceProcess) -> None:
+            process = service_process.process
+            deadline = time.monotonic() + READY_TIMEOUT_S
+            while True:
+                # Short waits, so that a process dying at start-up fails the test at once.
+                try:
+                    wait_for_presence(session, wanted, timeout_s=1.0)
+                    return
+                except PresenceTimeoutError as error:
+                    if process.poll() is not None or time.monotonic() > deadline:
+                        service_process.stop()
+                        raise AssertionError(
+                            f"{service} not ready ({error}); exit code {process.poll()}; "
+                            f"log:\n{service_process.log()}"
+                        ) from None
+
+        def wait_gone() -> None:
+            wait_for_absence(session, wanted, timeout_s=STOP_TIMEOUT_S)
+
+        service_process = ServiceProcess(
+            service, launch(), log_path, launch=launch, wait_ready=wait_ready, wait_gone=wait_gone
+        )
+        started.append(service_process)
+        wait_ready(service_process)
+        return service_process
 
     yield start
     failures = []
     for service_process in started:
         code = service_process.stop()
-        if code != 0:
+        if code != 0 and not service_process.killed:
             failures.append(f"{service_process.name} exited with {code}:\n{service_process.log()}")
     assert not failures, "\n".join(failures)

@@ -110,38 +110,70 @@ def test_invalid_bus_settings_are_refused() -> None:
 # --- sequence guard ---------------------------------------------------------------------
 
 
+def accept(
+    guard: bus.SequenceGuard, stream: str, seq: int, sensor_time_ns: int | None, at_ns: int
+) -> bus.SequenceViolation | None:
+    """What the inbox does with a message its handler accepts: check, then commit."""
+    violation = guard.check(stream, seq, sensor_time_ns, at_ns)
+    if violation is None:
+        guard.commit(stream, seq, sensor_time_ns, at_ns)
+    return violation
+
+
 def test_sequence_guard_rejects_duplicates_reordering_and_time_going_back() -> None:
     guard = bus.SequenceGuard()
-    assert guard.check("k", 5, 50, 0) is None
-    assert guard.check("k", 7, 70, 1) is None  # a gap: lossy topics drop samples
-    duplicate = guard.check("k", 7, 70, 2)
+    assert accept(guard, "k", 5, 50, 0) is None
+    assert accept(guard, "k", 7, 70, 1) is None  # a gap: lossy topics drop samples
+    duplicate = accept(guard, "k", 7, 70, 2)
     assert duplicate is not None
     assert duplicate.reason == "duplicate_seq"
-    reordered = guard.check("k", 6, 60, 3)
+    reordered = accept(guard, "k", 6, 60, 3)
     assert reordered is not None
     assert reordered.reason == "out_of_order_seq"
-    backwards = guard.check("k", 8, 10, 4)
+    backwards = accept(guard, "k", 8, 10, 4)
     assert backwards is not None
     assert backwards.reason == "time_went_backwards"
-    assert guard.check("other", 1, 0, 5) is None  # streams are independent
-    assert guard.check("k", 8, 80, 6) is None
+    assert accept(guard, "other", 1, 0, 5) is None  # streams are independent
+    assert accept(guard, "k", 8, 80, 6) is None
+
+
+def test_sequence_guard_advances_only_on_commit() -> None:
+    guard = bus.SequenceGuard()
+    assert accept(guard, "k", 5, 50, 0) is None
+    assert guard.check("k", 6, 60, 1) is None  # checked, but its handler refused it
+    assert guard.check("k", 6, 60, 2) is None  # so the resend is no duplicate
+    guard.commit("k", 6, 60, 2)
+    duplicate = guard.check("k", 6, 60, 3)
+    assert duplicate is not None
+    assert duplicate.reason == "duplicate_seq"
+    assert guard.check("k", 5, 50, 4) is not None  # older than the committed one
 
 
 def test_sequence_guard_follows_a_restarted_source() -> None:
     guard = bus.SequenceGuard(resync_after_s=1.0, restart_run=3)
-    assert guard.check("k", 1000, None, 0) is None
-    assert guard.check("k", 0, None, 1) is not None
-    assert guard.check("k", 1, None, 2) is not None
-    assert guard.check("k", 2, None, 3) is None  # three in a row: a new numbering
-    assert guard.check("k", 3, None, 4) is None
+    assert accept(guard, "k", 1000, None, 0) is None
+    assert accept(guard, "k", 0, None, 1) is not None
+    assert accept(guard, "k", 1, None, 2) is not None
+    assert accept(guard, "k", 2, None, 3) is None  # three in a row: a new numbering
+    assert accept(guard, "k", 3, None, 4) is None
+    assert accept(guard, "k", 1, None, 5) is not None  # the new numbering holds
     # After a silence longer than resync_after_s, any seq starts the stream again.
-    assert guard.check("k", 0, None, 4 + 1_000_000_001) is None
+    assert accept(guard, "k", 0, None, 5 + 1_000_000_001) is None
+
+
+def test_a_refused_first_message_of_a_new_numbering_can_be_resent() -> None:
+    guard = bus.SequenceGuard(resync_after_s=1.0, restart_run=2)
+    assert accept(guard, "k", 1000, None, 0) is None
+    assert guard.check("k", 0, None, 2_000_000_000) is None  # after a silence; refused
+    assert accept(guard, "k", 0, None, 2_000_000_001) is None  # its resend
+    assert accept(guard, "k", 1, None, 2_000_000_002) is None
+    assert accept(guard, "k", 0, None, 2_000_000_003) is not None  # the new numbering holds
 
 
 def test_repeated_duplicates_never_look_like_a_restart() -> None:
     guard = bus.SequenceGuard(restart_run=2)
-    guard.check("k", 10, None, 0)
-    assert all(guard.check("k", 10, None, t) is not None for t in range(1, 50))
+    accept(guard, "k", 10, None, 0)
+    assert all(accept(guard, "k", 10, None, t) is not None for t in range(1, 50))
 
 
 # --- rejection reporting ----------------------------------------------------------------
@@ -233,14 +265,17 @@ class InboxHarness:
         self.inbox = bus.Inbox(session, self.reporter)
         self.received = list[bus.Received[IntentMessage]]()
         self.handler_threads = set[int]()
+        self.refuse_once = {13}  # the handler refuses these seqs the first time only
         self.subscription = self.inbox.subscribe(keys.intent("d1"), IntentMessage, self.on_intent)
         self.publisher = publisher_session.declare_publisher(keys.intent("d1"))
         wait_matched(self.publisher)
 
     def on_intent(self, received: bus.Received[IntentMessage]) -> None:
         self.handler_threads.add(threading.get_ident())
-        if received.message.seq == 13:
-            raise bus.InputRejectedError("unlucky", "seq 13 is refused by the handler")
+        seq = received.message.seq
+        if seq in self.refuse_once:
+            self.refuse_once.discard(seq)
+            raise bus.InputRejectedError("unlucky", f"seq {seq} is refused by the handler once")
         self.received.append(received)
 
     def dispatch_until(self, condition: Callable[[], bool], timeout_s: float = 10.0) -> None:
@@ -282,23 +317,60 @@ def test_inbox_rejects_bad_input_and_keeps_going(harness: InboxHarness) -> None:
         b"nonsense",
         encode(intent(1)).replace(b"0.8", b"Infinity"),
         encode(intent(2, device="d2")),
-        encode(intent(13)),  # refused by the handler
-        encode(intent(13)),  # now a duplicate
     ]
     for payload in [*bad, encode(intent(20))]:
         harness.publisher.put(payload)
     harness.dispatch_until(lambda: any(r.message.seq == 20 for r in harness.received))
     assert [r.message.seq for r in harness.received] == [20]
     counts = {key.reason: n for key, n in harness.reporter.counter.snapshot().items()}
-    assert counts == {
-        "not_json": 1,
-        "non_finite": 1,
-        "unknown_device": 1,
-        "unlucky": 1,
-        "duplicate_seq": 1,
-    }
+    assert counts == {"not_json": 1, "non_finite": 1, "unknown_device": 1}
     assert {e.details["reason"] for e in harness.events} == set(counts)
     assert all(e.device == "d1" and e.service == "test" for e in harness.events)
+
+
+def test_a_message_the_handler_refused_does_not_consume_its_seq(harness: InboxHarness) -> None:
+    for seq in (12, 13, 13, 13, 12, 14):  # 13 is refused once, then resent twice
+        harness.publisher.put(encode(intent(seq)))
+    harness.dispatch_until(lambda: any(r.message.seq == 14 for r in harness.received))
+    assert [r.message.seq for r in harness.received] == [12, 13, 14]
+    counts = {key.reason: n for key, n in harness.reporter.counter.snapshot().items()}
+    # The refused 13 did not count as received; the second resend and the late 12 did not pass.
+    assert counts == {"unlucky": 1, "duplicate_seq": 1, "out_of_order_seq": 1}
+
+
+def test_a_mailbox_gets_offers_only_and_validates_them(
+    session: zenoh.Session, router_endpoint: str
+) -> None:
+    reporter = bus.RejectionReporter("test", lambda _event: None)
+    live, replies = list[int](), list[int]()
+    announcement = ModelAnnouncement(
+        device="d1", model_version=4, oracle_updates=0, sensor_time_ns=0, tick=0, model={}
+    )
+    with (
+        zenoh.open(client_config(router_endpoint)) as other,
+        bus.Inbox(session, reporter) as inbox,
+    ):
+        inbox.subscribe(
+            keys.model("d1"), ModelAnnouncement, lambda r: live.append(r.message.model_version)
+        )
+        mailbox = inbox.mailbox(
+            keys.model("d1"), ModelAnnouncement, lambda r: replies.append(r.message.model_version)
+        )
+        publisher = other.declare_publisher(keys.model("d1"))
+        wait_matched(publisher)
+        publisher.put(encode(announcement.model_copy(update={"model_version": 5})))
+        mailbox.offer(keys.model("d1"), encode(announcement))
+        mailbox.offer(keys.model("d1"), b"not json")
+        deadline = threading.Event()
+        timer = threading.Timer(10.0, deadline.set)
+        timer.start()
+        while not (live and replies) and not deadline.is_set():
+            inbox.dispatch(0.05)
+        timer.cancel()
+        inbox.dispatch(0.0)
+        publisher.undeclare()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
+    assert (live, replies) == ([5], [4])  # the published one reached the subscription only
+    assert reporter.counter.total(topic="model", reason="not_json") == 1
 
 
 def test_urgent_input_is_handled_first_and_overflow_is_counted(

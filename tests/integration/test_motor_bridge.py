@@ -1,11 +1,16 @@
 """The motor bridge as a real process over a real Zenoh router: commands follow intents, bad
-input never moves the motor, the override wins, the watchdog holds, devices never mix."""
+input never moves the motor, the override wins, the watchdog holds, devices never mix, an
+intent that overtakes its model's announcement waits for it, and the bridge asks every model
+queryable for the versions they run."""
 
 from __future__ import annotations
 
+import queue
+import signal
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -25,7 +30,13 @@ from orthosis.messages import (
     Override,
     encode,
 )
-from tests.integration.conftest import Collector, StartService, free_port
+from tests.integration.conftest import (
+    Collector,
+    ServiceProcess,
+    StartService,
+    client_config,
+    free_port,
+)
 
 MS = 1_000_000
 RETRACT, EXTEND = MotorCommand.RETRACT_TENDON, MotorCommand.EXTEND_TENDON
@@ -78,11 +89,59 @@ class Bridge:
         )
 
 
-def start_bridge(start_service: StartService, devices: list[str], *args: str) -> None:
+def model_announcement(version: int, *, device: str = "d1") -> ModelAnnouncement:
+    return ModelAnnouncement(
+        device=device, model_version=version, oracle_updates=version, sensor_time_ns=0, tick=0,
+        model={},
+    )  # fmt: skip
+
+
+class ModelServer:
+    """A queryable on ``keys.model`` as inference and oracle serve it, answering from a thread
+    of ours (never a Zenoh callback) with ``version``; ``queries`` gets each version answered."""
+
+    def __init__(self, session: zenoh.Session, version: int, *, device: str = "d1") -> None:
+        self.version = version
+        self.queries: queue.Queue[int] = queue.Queue()
+        self._device = device
+        self._queryable = session.declare_queryable(
+            keys.model(device), zenoh.handlers.FifoChannel(8)
+        )
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        try:
+            for query in self._queryable.handler:
+                version = self.version
+                with query:
+                    query.reply(
+                        keys.model(self._device),
+                        encode(model_announcement(version, device=self._device)),
+                    )
+                self.queries.put(version)
+        except zenoh.ZError:
+            pass
+
+    def next_query(self, timeout_s: float = 10.0) -> int:
+        """The version answered to the next query; fails if none comes within ``timeout_s``."""
+        try:
+            return self.queries.get(timeout=timeout_s)
+        except queue.Empty:
+            raise AssertionError(
+                f"no query on {keys.model(self._device)} in {timeout_s} s"
+            ) from None
+
+    def close(self) -> None:
+        self._queryable.undeclare()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
+        self._thread.join(5.0)
+
+
+def start_bridge(start_service: StartService, devices: list[str], *args: str) -> ServiceProcess:
     """Start a bridge accepting model version 1. Its watchdog waits 5 s unless ``args`` say
     otherwise (a later option wins), so only the watchdog tests see holds between intents."""
     device_args = [arg for device in devices for arg in ("--device", device)]
-    start_service(
+    return start_service(
         "motor_bridge", "motor_bridge", devices, *device_args, "--model-version", "1",
         "--no-query-model", "--watchdog-timeout-ms", "5000", *args,
     )  # fmt: skip
@@ -239,16 +298,93 @@ def test_model_announcements_change_the_accepted_versions(
 ) -> None:
     bridge = Bridge(collect, "d1")
     start_bridge(start_service, ["d1"])
-    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, version=2))
-    bridge.event("rejected", reason="unknown_model_version")
-    announcement = ModelAnnouncement(
-        device="d1", model_version=2, oracle_updates=1, sensor_time_ns=0, tick=0, model={}
-    )
-    put(session, keys.model("d1"), announcement)
+    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, version=3))
+    bridge.event("rejected", reason="unknown_model_version")  # two ahead: rejected at once
+    put(session, keys.model("d1"), model_announcement(2))
     accepted = bridge.event("model_accepted")
     assert accepted.details["accepted_model_versions"] == [1, 2]
     put(session, keys.intent("d1"), intent("d1", 2, Intent.OPEN, version=2))
     assert bridge.command_for(2).model_version == 2
+    put(session, keys.intent("d1"), intent("d1", 3, Intent.OPEN, version=1))
+    assert bridge.command_for(3).model_version == 1  # the previous version is still accepted
+
+
+def test_an_intent_that_overtakes_its_model_announcement_waits_for_it(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"])
+    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN))
+    assert bridge.command_for(1).command == RETRACT
+    # Inference adopted version 2 and published with it before the bridge got the announcement.
+    put(session, keys.intent("d1"), intent("d1", 2, Intent.CLOSE, version=2))
+    held = bridge.event("intents_held")
+    assert held.details == {"seq": 2, "model_version": 2}
+    assert [m.seq for m in bridge.commands.drain()] == []  # the motor did not move on it
+    put(session, keys.intent("d1"), intent("d1", 3, Intent.RELAX, version=2))
+    put(session, keys.model("d1"), model_announcement(2))
+    accepted = bridge.event("model_accepted")
+    assert accepted.details["released_intents"] >= 1  # 3 may come after the announcement
+    second, third = bridge.command_for(2), bridge.command_for(3)
+    assert (second.command, second.model_version) == (EXTEND, 2)
+    assert (third.command, third.model_version) == (EXTEND, 2)  # relax repeats CLOSE's command
+    assert [m.seq for m in bridge.commands.seen] == [1, 2, 3]  # one command per tick, in order
+    bridge.events.drain()
+    assert not any(e.kind == "rejected" for e in bridge.events.seen)
+
+
+def test_held_intents_are_rejected_when_their_model_is_never_announced(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"], "--watchdog-timeout-ms", "300")
+    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN))
+    assert bridge.command_for(1).command == RETRACT
+    put(session, keys.intent("d1"), intent("d1", 2, Intent.CLOSE, version=2))
+    bridge.event("intents_held")
+    rejected = bridge.event("rejected", reason="unknown_model_version", count=1)
+    assert "not announced within" in rejected.text
+    # Meanwhile the watchdog held the motor on wall time, where OPEN had put it.
+    assert bridge.command_for(1, source="watchdog").command == RETRACT
+    bridge.commands.drain()
+    assert not any(m.seq == 2 for m in bridge.commands.seen)
+    put(session, keys.model("d1"), model_announcement(2))  # too late for seq 2
+    assert bridge.event("model_accepted").details["released_intents"] == 0
+    put(session, keys.intent("d1"), intent("d1", 3, Intent.RELAX, version=2))
+    assert bridge.command_for(3).command == RETRACT  # CLOSE was never applied
+
+
+def test_a_held_intent_makes_the_bridge_ask_for_its_model_version(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    server = ModelServer(session, version=1)
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"], "--query-model")
+    assert server.next_query() == 1  # the start-up query: nothing newer than the bridge's
+    server.version = 2  # the announcement of version 2 never reaches the bridge
+    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, version=2))
+    bridge.event("intents_held")
+    assert server.next_query() == 2
+    command = bridge.command_for(1)
+    assert (command.command, command.model_version) == (RETRACT, 2)
+    assert bridge.event("model_accepted").details["accepted_model_versions"] == [1, 2]
+    server.close()
+
+
+def test_an_intent_refused_by_the_bridge_can_be_resent_with_its_seq(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    start_bridge(start_service, ["d1"])
+    put(session, keys.intent("d1"), intent("d1", 5, Intent.OPEN, version=7))
+    bridge.event("rejected", reason="unknown_model_version")
+    put(session, keys.intent("d1"), intent("d1", 5, Intent.OPEN))  # corrected, same seq
+    assert bridge.command_for(5).command == RETRACT
+    put(session, keys.intent("d1"), intent("d1", 5, Intent.CLOSE))  # a true duplicate
+    bridge.event("rejected", reason="duplicate_seq")
+    put(session, keys.intent("d1"), intent("d1", 6, Intent.RELAX))
+    assert bridge.command_for(6).command == RETRACT
+    assert [m.seq for m in bridge.commands.seen] == [5, 6]
 
 
 def test_two_devices_never_mix(
@@ -317,26 +453,50 @@ def test_no_router_exits_with_an_error() -> None:
 def test_a_starting_bridge_asks_the_model_queryable_for_the_current_version(
     session: zenoh.Session, collect: Collect, start_service: StartService
 ) -> None:
-    announcement = ModelAnnouncement(
-        device="d1", model_version=3, oracle_updates=2, sensor_time_ns=0, tick=0, model={}
-    )
-    queryable = session.declare_queryable(keys.model("d1"), zenoh.handlers.FifoChannel(8))
-
-    def serve() -> None:  # in a thread of ours, never in a Zenoh callback
-        try:
-            for query in queryable.handler:
-                with query:
-                    query.reply(keys.model("d1"), encode(announcement))
-        except zenoh.ZError:
-            pass
-
-    server = threading.Thread(target=serve, daemon=True)
-    server.start()
+    server = ModelServer(session, version=3)
     bridge = Bridge(collect, "d1")
     start_bridge(start_service, ["d1"], "--query-model")
     accepted = bridge.event("model_accepted")
     assert accepted.details["accepted_model_versions"] == [1, 3]
     put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, version=3))
     assert bridge.command_for(1).model_version == 3
-    queryable.undeclare()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
-    server.join(5.0)
+    server.close()
+
+
+def test_a_starting_bridge_takes_the_newest_versions_of_every_queryable(
+    session: zenoh.Session, router_endpoint: str, collect: Collect, start_service: StartService
+) -> None:
+    # Inference has not adopted the oracle's latest update yet: the two serve different versions.
+    with zenoh.open(client_config(router_endpoint)) as oracle_session:
+        inference, oracle = ModelServer(session, version=3), ModelServer(oracle_session, version=4)
+        bridge = Bridge(collect, "d1")
+        start_bridge(start_service, ["d1"], "--query-model")
+        accepted = bridge.event("model_accepted", accepted_model_versions=[3, 4])
+        assert accepted.details["model_version"] == 4
+        put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, version=3))
+        assert bridge.command_for(1).model_version == 3
+        put(session, keys.intent("d1"), intent("d1", 2, Intent.OPEN, version=4))
+        assert bridge.command_for(2).model_version == 4
+        inference.close()
+        oracle.close()
+
+
+def test_a_killed_bridge_restarts_held_and_follows_intents_again(
+    session: zenoh.Session, collect: Collect, start_service: StartService
+) -> None:
+    bridge = Bridge(collect, "d1")
+    process = start_bridge(start_service, ["d1"])
+    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN))
+    assert bridge.command_for(1).command == RETRACT
+    assert process.kill() == -signal.SIGKILL
+    assert process.killed
+    restarted_ns = time.time_ns()
+    process.restart()  # and at teardown the new process must stop cleanly, the kill aside
+    # A new process: held from start, whatever the previous one did.
+    state = bridge.states.expect(
+        lambda s: s.wall_time_ns > restarted_ns, what="a state of the restarted bridge"
+    )
+    assert state.holding
+    put(session, keys.intent("d1"), intent("d1", 2, Intent.CLOSE))
+    assert bridge.command_for(2).command == EXTEND
+    assert "restarted" in process.log()

@@ -180,7 +180,8 @@ def test_bad_learner_outputs_are_rejected_and_the_oracle_keeps_going(
         ("wrong_length", encode(short)),
         ("wrong_length", encode(wrong_features)),
         ("non_finite", nan),
-        ("out_of_order_seq", encode(messages[19])),
+        ("duplicate_seq", encode(messages[19])),
+        ("out_of_order_seq", encode(messages[18])),
     ]:
         put(session, keys.learners("d1"), payload)
         event = d1.event("rejected", reason=reason, topic="learners")

@@ -1,5 +1,6 @@
 """The motor bridge's safety logic, without Zenoh: watchdog by wall and sensor time, the
-override, model-version acceptance and motion limits."""
+override, model-version acceptance, intents held for a version not announced yet, and motion
+limits."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from orthosis.intents import Intent, MotorCommand
 from orthosis.messages import IntentMessage, Override
 from orthosis_services.motor_bridge.motor_driver import MotorReading
 from orthosis_services.motor_bridge.safety import (
+    MAX_HELD_INTENTS,
     Behaviour,
     MotionLimits,
     MotorSafety,
@@ -47,6 +49,12 @@ def kinds(outcome: Outcome) -> list[str]:
     return [event.kind for event in outcome.events]
 
 
+def only(outcomes: tuple[Outcome, ...]) -> Outcome:
+    """The one outcome of a step that can give several (none: nothing happened)."""
+    assert len(outcomes) <= 1, outcomes
+    return outcomes[0] if outcomes else Outcome()
+
+
 @pytest.fixture
 def safety() -> MotorSafety:
     return MotorSafety(SafetySettings(watchdog_timeout_s=0.1), model_version=1)
@@ -54,7 +62,7 @@ def safety() -> MotorSafety:
 
 def test_held_until_the_first_intent(safety: MotorSafety) -> None:
     assert safety.behaviour == Behaviour(EXTEND, "watchdog", hold=True)
-    assert safety.tick(10_000 * MS).decision is None  # nothing to expire yet
+    assert only(safety.tick(10_000 * MS)).decision is None  # nothing to expire yet
 
 
 def test_commands_follow_the_paper_rule(safety: MotorSafety) -> None:
@@ -82,14 +90,14 @@ def test_first_intent_releases_the_start_hold(safety: MotorSafety) -> None:
 
 def test_wall_time_watchdog_holds_and_the_next_intent_releases(safety: MotorSafety) -> None:
     send(safety, intent_message(1, Intent.OPEN), 0)
-    assert safety.tick(TIMEOUT).decision is None  # exactly the timeout: still fine
-    held = safety.tick(TIMEOUT + 1)
+    assert only(safety.tick(TIMEOUT)).decision is None  # exactly the timeout: still fine
+    held = only(safety.tick(TIMEOUT + 1))
     assert held.decision is not None
     assert held.decision.behaviour == Behaviour(RETRACT, "watchdog", hold=True)
     assert held.decision.seq == 1  # refers to the last intent seen
     assert kinds(held) == ["watchdog_hold"]
     assert held.events[0].details["clock"] == "wall_time"
-    assert safety.tick(TIMEOUT + 50 * MS).decision is None  # one hold, not one per tick
+    assert only(safety.tick(TIMEOUT + 50 * MS)).decision is None  # one hold, not one per tick
     # The classifier resumes from its previous command: relax repeats "retract".
     resumed = send(safety, intent_message(2, Intent.RELAX), 500 * MS)
     assert resumed.decision is not None
@@ -134,7 +142,7 @@ def test_stale_intents_do_not_feed_the_watchdog(safety: MotorSafety) -> None:
     send(safety, intent_message(1, Intent.OPEN), 0)
     stale = safety.intent(intent_message(2, Intent.OPEN), received_ns=0, now_ns=TIMEOUT + 1)
     assert stale.rejection is not None
-    assert safety.tick(TIMEOUT + 1).decision is not None  # still expires
+    assert only(safety.tick(TIMEOUT + 1)).decision is not None  # still expires
 
 
 def test_unknown_model_version_never_moves_the_motor(safety: MotorSafety) -> None:
@@ -151,23 +159,137 @@ def test_no_model_version_means_nothing_is_accepted() -> None:
     outcome = send(safety, intent_message(1, Intent.OPEN, model_version=0), 0)
     assert outcome.rejection is not None
     assert "none yet" in outcome.rejection.text
-    assert kinds(safety.model(0)) == ["model_accepted"]
+    assert kinds(only(safety.model(0, now_ns=0))) == ["model_accepted"]
     assert send(safety, intent_message(2, Intent.OPEN, model_version=0), 0).rejection is None
 
 
 def test_the_two_most_recent_model_versions_are_accepted(safety: MotorSafety) -> None:
     assert safety.accepted_model_versions == {1}
-    outcome = safety.model(2)
+    outcome = only(safety.model(2, now_ns=0))
     assert kinds(outcome) == ["model_accepted"]
     assert outcome.events[0].details["accepted_model_versions"] == [1, 2]
-    assert safety.model(2).events == ()  # a repeated announcement changes nothing
+    assert safety.model(2, now_ns=0) == ()  # a repeated announcement changes nothing
     assert send(safety, intent_message(1, Intent.OPEN, model_version=2), 0).rejection is None
     assert send(safety, intent_message(2, Intent.OPEN, model_version=1), 0).rejection is None
-    safety.model(3)
+    safety.model(3, now_ns=0)
     assert safety.accepted_model_versions == {2, 3}
     retired = send(safety, intent_message(3, Intent.OPEN, model_version=1), 0)
     assert retired.rejection is not None
     assert retired.rejection.reason == "unknown_model_version"
+
+
+def decisions(outcomes: tuple[Outcome, ...]) -> list[tuple[int, MotorCommand]]:
+    return [(o.decision.seq, o.decision.behaviour.command) for o in outcomes if o.decision]
+
+
+def rejections(outcomes: tuple[Outcome, ...]) -> list[str]:
+    return [o.rejection.reason for o in outcomes if o.rejection is not None]
+
+
+def test_an_intent_of_the_next_version_waits_for_its_announcement(safety: MotorSafety) -> None:
+    send(safety, intent_message(1, Intent.OPEN), 0)
+    held = send(safety, intent_message(2, Intent.CLOSE, model_version=2), 10 * MS)
+    assert held.held
+    assert (held.decision, held.rejection) == (None, None)
+    assert kinds(held) == ["intents_held"]
+    assert held.events[0].details == {"seq": 2, "model_version": 2}
+    behind = send(safety, intent_message(3, Intent.RELAX, model_version=2), 20 * MS)
+    assert behind.held
+    assert behind.events == ()  # one event per episode, not per intent
+    assert safety.held_intents == 2
+    assert safety.behaviour == Behaviour(RETRACT, "classifier", hold=False)  # nothing changed
+    outcomes = safety.model(2, now_ns=30 * MS)
+    assert kinds(outcomes[0]) == ["model_accepted"]
+    assert outcomes[0].events[0].details["released_intents"] == 2
+    # In arrival order, each with its own command, as if they had just arrived.
+    assert decisions(outcomes) == [(2, EXTEND), (3, EXTEND)]
+    assert [o.decision.model_version for o in outcomes if o.decision] == [2, 2]
+    assert safety.held_intents == 0
+    assert send(safety, intent_message(4, Intent.OPEN, model_version=2), 40 * MS).decision
+
+
+def test_held_intents_are_rejected_when_the_announcement_does_not_come(
+    safety: MotorSafety,
+) -> None:
+    send(safety, intent_message(1, Intent.OPEN), 0)
+    assert send(safety, intent_message(2, Intent.CLOSE, model_version=2), 10 * MS).held
+    # Meanwhile the wall-time watchdog runs on the last accepted intent: it holds the motor.
+    at_deadline = safety.tick(10 * MS + TIMEOUT)
+    assert [kinds(o) for o in at_deadline] == [["watchdog_hold"]]
+    assert safety.held_intents == 1  # exactly the timeout: still waiting
+    expired = safety.tick(10 * MS + TIMEOUT + 1)
+    assert rejections(expired) == ["unknown_model_version"]
+    rejection = expired[0].rejection
+    assert rejection is not None
+    assert "not announced within 100 ms" in rejection.text
+    assert rejection.sensor_time_ns == 20 * MS
+    assert decisions(expired) == []
+    assert safety.behaviour == Behaviour(RETRACT, "watchdog", hold=True)  # CLOSE never applied
+    late = safety.model(2, now_ns=200 * MS)
+    assert late[0].events[0].details["released_intents"] == 0
+    assert len(late) == 1
+
+
+def test_intents_behind_a_held_one_keep_their_order(safety: MotorSafety) -> None:
+    send(safety, intent_message(1, Intent.CLOSE), 0)
+    assert send(safety, intent_message(2, Intent.OPEN, model_version=2), 10 * MS).held
+    assert send(safety, intent_message(3, Intent.RELAX), 20 * MS).held  # v1, but behind
+    outcomes = safety.tick(10 * MS + TIMEOUT + 1)
+    assert rejections(outcomes) == ["unknown_model_version"]
+    assert decisions(outcomes) == [(3, EXTEND)]  # relax repeats CLOSE's "extend": OPEN never ran
+    assert safety.held_intents == 0
+
+
+def test_only_the_next_version_is_held(safety: MotorSafety) -> None:
+    for version in (0, 3, 7):
+        outcome = send(safety, intent_message(version + 1, Intent.OPEN, model_version=version), 0)
+        assert outcome.rejection is not None, version
+        assert outcome.rejection.reason == "unknown_model_version"
+        assert not outcome.held
+    assert safety.held_intents == 0
+
+
+def test_a_held_intent_is_rejected_at_once_when_stale(safety: MotorSafety) -> None:
+    safety.features(1_000 * MS)
+    late = safety.intent(
+        intent_message(1, Intent.OPEN, sensor_time_ns=1_000 * MS, model_version=2),
+        received_ns=0,
+        now_ns=TIMEOUT + 1,
+    )
+    assert late.rejection is not None
+    assert late.rejection.reason == "stale_intent"
+    assert safety.held_intents == 0
+
+
+def test_a_released_intent_is_checked_again(safety: MotorSafety) -> None:
+    safety.features(20 * MS)
+    assert send(safety, intent_message(2, Intent.OPEN, model_version=2), 0).held
+    safety.features(20 * MS + TIMEOUT + 10 * MS)  # features ran ahead while it waited
+    outcomes = safety.model(2, now_ns=10 * MS)
+    assert rejections(outcomes) == ["stale_intent"]
+    assert decisions(outcomes) == []
+
+
+def test_a_reported_version_is_taken_only_if_newer(safety: MotorSafety) -> None:
+    safety.model(3, now_ns=0)
+    assert safety.model_reported(2, now_ns=0) == ()  # a lagging service's reply
+    assert safety.model_reported(3, now_ns=0) == ()
+    assert safety.accepted_model_versions == {1, 3}
+    assert send(safety, intent_message(1, Intent.OPEN, model_version=4), 0).held
+    outcomes = safety.model_reported(4, now_ns=10 * MS)
+    assert kinds(outcomes[0]) == ["model_accepted"]
+    assert decisions(outcomes) == [(1, RETRACT)]
+    assert safety.accepted_model_versions == {3, 4}
+    assert MotorSafety().model_reported(5, now_ns=0) != ()  # nothing known yet: taken
+
+
+def test_the_number_of_held_intents_is_bounded(safety: MotorSafety) -> None:
+    for seq in range(MAX_HELD_INTENTS):
+        assert send(safety, intent_message(seq, Intent.OPEN, model_version=2), 0).held
+    full = send(safety, intent_message(MAX_HELD_INTENTS, Intent.OPEN, model_version=2), 0)
+    assert full.rejection is not None
+    assert full.rejection.reason == "too_many_held_intents"
+    assert len(safety.model(2, now_ns=0)) == 1 + MAX_HELD_INTENTS
 
 
 def test_override_wins_over_the_classifier(safety: MotorSafety) -> None:
@@ -186,7 +308,7 @@ def test_override_wins_over_the_classifier(safety: MotorSafety) -> None:
 def test_override_wins_over_the_watchdog(safety: MotorSafety) -> None:
     send(safety, intent_message(1, Intent.CLOSE), 0)
     safety.override(override_message(1, pressed=True))
-    assert safety.tick(10 * TIMEOUT) == Outcome()
+    assert safety.tick(10 * TIMEOUT) == ()
     assert safety.behaviour == Behaviour(RETRACT, "override", hold=False)
 
 
@@ -198,7 +320,7 @@ def test_release_extends_then_the_classifier_resumes_from_extend(safety: MotorSa
     assert released.decision.behaviour == Behaviour(EXTEND, "override", hold=False)
     assert kinds(released) == ["override_released"]
     # Released and no intents: keep extending, the watchdog does not hold a human command.
-    assert safety.tick(10 * TIMEOUT).decision is None
+    assert only(safety.tick(10 * TIMEOUT)).decision is None
     resumed = send(safety, intent_message(2, Intent.RELAX), 20 * TIMEOUT)
     assert resumed.decision is not None
     # Relax repeats the last command, which is now the release's "extend", not "retract".
