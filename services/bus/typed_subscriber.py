@@ -10,6 +10,10 @@ message's ``device`` is the device of the key it arrived on, and — for message
 message's ``seq`` is consumed only once its handler accepted it (returned without raising
 ``InputRejectedError``), so a corrected resend of a refused message is not a duplicate.
 
+Samples reach the queue from a Zenoh callback that only enqueues (it calls no Zenoh API, as
+design.md requires): one thread wake-up less per sample than a channel drained by a pump
+thread, which at 100 Hz through several services is most of the latency budget.
+
 ``Inbox.mailbox`` makes a subscription that only ``offer`` feeds (no Zenoh subscriber): for
 replies to a query that must be handled differently from live samples of the same key.
 """
@@ -31,7 +35,7 @@ import zenoh
 from orthosis import keys
 from orthosis.errors import InvalidInputError
 from orthosis.messages import Message, decode
-from orthosis_services.bus.channel_pump import ChannelPump
+from orthosis_services.bus.entities import undeclare_quietly
 from orthosis_services.bus.errors import InputRejectedError
 from orthosis_services.bus.rejections import RejectionReporter, invalid_reason
 from orthosis_services.bus.sequence import SequenceGuard
@@ -110,17 +114,15 @@ class Inbox:
         *,
         sequence: SequenceGuard | None = None,
         capacity: int = 4096,
-        channel_capacity: int = 1024,
         clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.rejections = rejections
         self.sequence = sequence if sequence is not None else SequenceGuard()
         self._session = session
         self._queue: queue.PriorityQueue[tuple[int, int, _Pending]] = queue.PriorityQueue(capacity)
-        self._channel_capacity = channel_capacity
         self._clock_ns = clock_ns
         self._order = itertools.count()
-        self._pumps: list[ChannelPump] = []
+        self._subscribers: list[zenoh.Subscriber[None]] = []
         self._overflow_lock = threading.Lock()
         self._overflow: dict[str, int] = {}
 
@@ -135,15 +137,13 @@ class Inbox:
     ) -> Subscription[M]:
         """Declare a subscriber on ``key_expr``; ``handler`` gets each valid ``schema`` message."""
         subscription = Subscription(self, key_expr, schema, handler, precedence, max_payload_bytes)
-        subscriber = self._session.declare_subscriber(
-            key_expr, zenoh.handlers.FifoChannel(self._channel_capacity)
-        )
 
         def sink(sample: zenoh.Sample) -> None:
+            # Runs on a Zenoh thread: copy the bytes out and enqueue, nothing else.
             if sample.kind == zenoh.SampleKind.PUT:
                 self._enqueue(subscription, str(sample.key_expr), sample.payload.to_bytes())
 
-        self._pumps.append(ChannelPump(subscriber, sink, name=f"pump {key_expr}"))
+        self._subscribers.append(self._session.declare_subscriber(key_expr, sink))
         return subscription
 
     def mailbox(
@@ -179,9 +179,9 @@ class Inbox:
 
     def close(self) -> None:
         """Undeclare every subscriber and stop the pump threads (queued samples are dropped)."""
-        for pump in self._pumps:
-            pump.close()
-        self._pumps.clear()
+        for subscriber in self._subscribers:
+            undeclare_quietly(subscriber)
+        self._subscribers.clear()
 
     def __enter__(self) -> Inbox:
         return self

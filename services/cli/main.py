@@ -7,7 +7,12 @@ import sys
 from collections.abc import Callable
 from types import ModuleType
 
-from orthosis_services.cli import evaluate_command, study_command, train_command
+from orthosis_services.cli import (
+    evaluate_command,
+    experiment_command,
+    study_command,
+    train_command,
+)
 from orthosis_services.launcher import up_command
 
 SUBCOMMANDS: tuple[tuple[str, ModuleType, str], ...] = (
@@ -15,6 +20,7 @@ SUBCOMMANDS: tuple[tuple[str, ModuleType, str], ...] = (
     ("evaluate", evaluate_command, "train and evaluate the paper's methods on recordings"),
     ("train", train_command, "train a method on a labelled recording and write a model file"),
     ("study", study_command, "run the evaluation protocols on the real data sets"),
+    ("experiment", experiment_command, "the paper's study on synthetic subjects: Table II, Fig. 3"),
 )
 
 

@@ -1,6 +1,7 @@
 """The simulated subject: seeded determinism, block-by-block generation equal to one-shot,
-labels and motor following the paper's abbreviated protocol, and a calibration that trains a
-model which works on a fresh free session."""
+labels and motor following the paper's protocols, recordings that differ as repeated
+recordings do, and a calibration that trains a model which works on a fresh free session.
+Each effect's presence is tested in test_simulator_effects.py."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from orthosis.features import EmgKind, SampleStream
 from orthosis.intents import Intent, motor_commands
 from orthosis.methods import train
 from orthosis.metrics import motor_command_accuracy
+from orthosis.protocols import Condition
 from orthosis.simulation import (
     LabelStream,
     Script,
@@ -76,7 +78,10 @@ def holds(intents: NDArray[np.int8]) -> list[tuple[int, int, int]]:
     return runs
 
 
-@pytest.mark.parametrize("script", ["free", "abbreviated"])
+SCRIPTS = ["free", "abbreviated", "complete"]
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
 @pytest.mark.parametrize("emg_kind", ["envelope", "raw"])
 def test_a_seed_gives_the_same_session_and_another_seed_another(
     script: Script, emg_kind: EmgKind
@@ -87,7 +92,7 @@ def test_a_seed_gives_the_same_session_and_another_seed_another(
     assert not np.array_equal(np.asarray(first.emg.values), np.asarray(other.emg.values))
 
 
-@pytest.mark.parametrize("script", ["free", "abbreviated"])
+@pytest.mark.parametrize("script", SCRIPTS)
 @pytest.mark.parametrize("emg_kind", ["envelope", "raw"])
 def test_block_by_block_equals_one_shot(script: Script, emg_kind: EmgKind) -> None:
     subject = SimulatedSubject(3)
@@ -95,6 +100,21 @@ def test_block_by_block_equals_one_shot(script: Script, emg_kind: EmgKind) -> No
     blocks = [generator.next_block(d) for d in (1.23, 0.01, 0.0, 0.77, 7.99)]
     assert generator.time_ns == 10_000 * MS
     assert_same(concatenate(blocks), subject.session(10.0, script=script, emg_kind=emg_kind))
+
+
+@pytest.mark.parametrize("emg_kind", ["envelope", "raw"])
+def test_a_whole_complete_recording_in_blocks_equals_one_shot(emg_kind: EmgKind) -> None:
+    """Across condition changes, fatigue, migration and motor moves, and past the end."""
+    subject = SimulatedSubject(2)
+    protocol = subject.protocol("complete", recording=3)
+    generator = subject.generator(script="complete", emg_kind=emg_kind, recording=3)
+    blocks = [generator.next_block(1.0) for _ in range(round(protocol.duration_s) + 3)]
+    whole = subject.session(len(blocks) * 1.0, script="complete", emg_kind=emg_kind, recording=3)
+    assert_same(concatenate(blocks), whole)
+    performed = subject.perform(protocol, recording=3, emg_kind=emg_kind)
+    n = performed.labels.intents.shape[0]
+    np.testing.assert_array_equal(performed.labels.intents, whole.labels.intents[:n])
+    np.testing.assert_array_equal(whole.labels.intents[n:], int(Intent.RELAX))  # then relaxed
 
 
 def test_a_later_start_shifts_the_times_only() -> None:
@@ -173,15 +193,62 @@ def test_open_and_close_activate_different_channels_with_co_activation() -> None
     assert open_rise[np.argmax(close_rise)] > 3.0
 
 
-def test_the_calibration_recording_is_labelled_multimodal_and_deterministic() -> None:
-    recording = calibration_recording(1)
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_calibration_recording_is_labelled_multimodal_and_deterministic(seed: int) -> None:
+    recording = calibration_recording(seed)
     assert recording.feature_names == (
         "e1", "e2", "e3", "e4", "e5", "e6", "e7", "e8", "motor", "d_joint", "d_pressure",
     )  # fmt: skip
     assert recording.labels is not None
     assert set(np.unique(recording.labels)) == {0, 1, 2}
-    assert recording.n_ticks == round(SimulatedSubject(1).abbreviated_duration_s * 100)
-    np.testing.assert_array_equal(recording.features, calibration_recording(1).features)
+    subject = SimulatedSubject(seed)
+    emg_times = np.asarray(
+        subject.session(subject.abbreviated_duration_s, script="abbreviated").emg.times_ns
+    )
+    # EMG drives the ticks: the recording ends at the last 50 Hz envelope frame, so a
+    # protocol of an even number of ticks loses its very last one.
+    assert recording.n_ticks == emg_times[-1] // (10 * MS) + 1
+    assert recording.n_ticks in (
+        round(subject.abbreviated_duration_s * 100) - 1,
+        round(subject.abbreviated_duration_s * 100),
+    )
+    np.testing.assert_array_equal(recording.features, calibration_recording(seed).features)
+
+
+def test_recordings_of_a_subject_differ_but_share_its_physiology() -> None:
+    subject = SimulatedSubject(5)
+    second, third = (
+        subject.protocol("complete", recording=2),
+        subject.protocol("complete", recording=3),
+    )
+    assert second != third  # the experimenter's timing differs between recordings
+    assert (
+        subject.placement(2).seat_rotation_channels != subject.placement(3).seat_rotation_channels
+    )
+    a, b = subject.session(5.0, recording=2), subject.session(5.0, recording=3)
+    assert not np.array_equal(np.asarray(a.emg.values), np.asarray(b.emg.values))
+    # A calibration and a free session of one recording are one wearing: same placement.
+    assert (
+        subject.placement(0).seat_gains.tolist()
+        == SimulatedSubject(5).placement(0).seat_gains.tolist()
+    )
+
+
+def test_the_complete_protocol_moves_the_motor_only_in_condition_three() -> None:
+    subject = SimulatedSubject(4)
+    protocol = subject.protocol("complete", recording=2)
+    streams = subject.perform(protocol, recording=2)
+    times, motor = np.asarray(streams.motor.times_ns), np.asarray(streams.motor.values)
+    conditions = protocol.conditions_at(times)
+    motor_off = conditions != int(Condition.ARM_OFF_TABLE_MOTOR_ON)
+    assert np.all(motor[motor_off] == motor[0])  # the motor is off: the encoder stands still
+    assert motor[~motor_off].max() > 5_000
+    joint = np.asarray(streams.joint_angle.values)
+    hand = subject.parameters.hand
+    # Unaided the subject never extends fully; the retracted tendon does it for them.
+    assert joint[motor_off].min() > hand.rest_rad - hand.open_range_rad - 0.05
+    assert joint[~motor_off].min() < hand.device_open_rad + 0.05
+    assert joint[motor_off].max() > hand.fist_rad - 0.05  # but they close fully
 
 
 @pytest.mark.parametrize("method", ["se-partial", "sm-partial"])

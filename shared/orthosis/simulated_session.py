@@ -1,0 +1,384 @@
+"""A simulated subject performing a sequence of protocol steps: the sensor streams of the
+session, produced block by block on a 5 ms grid with every piece of state carried over, so
+that ``next_block(a)`` then ``next_block(b)`` equals ``next_block(a + b)`` sample for sample.
+
+Each block is computed as whole arrays: linear first-order dynamics (muscle activation,
+finger, effort spent) run through ``scipy.signal.lfilter`` with its final state carried,
+and the two non-linear pieces (the speed-limited motor, the fatigue-dependent colour of raw
+EMG) are short scalar loops. Rates: raw EMG 200 Hz, the Myo's envelope 50 Hz, motor, joint
+angle, pressure and labels 100 Hz, all on the tick grid of the session start.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import lfilter
+
+from orthosis.algorithm_config import TICK_PERIOD_NS
+from orthosis.drift_effects import Placement, fatigue_level
+from orthosis.features import EMG_CHANNELS, EmgKind, SampleStream
+from orthosis.intents import Intent, MotorCommand
+from orthosis.protocols import ProtocolStep
+from orthosis.simulated_subject import CHANNEL_ANGLES, SubjectParameters
+
+Array = NDArray[np.float64]
+
+STEP_NS = 5_000_000  # the simulation grid: raw EMG at 200 Hz
+STEP_S = STEP_NS / 1e9
+STEPS_PER_TICK = TICK_PERIOD_NS // STEP_NS  # 100 Hz samples every 2nd step
+STEPS_PER_ENVELOPE = 4  # the Myo's envelope stream at 50 Hz
+RAW_LIMITS = (-128.0, 127.0)
+_FOREVER = 2**62
+
+
+@dataclass(frozen=True, eq=False)
+class LabelStream:
+    """Ground truth on the tick grid: ``tick_times_ns`` (n,) int64, ``intents`` (n,) int8."""
+
+    tick_times_ns: NDArray[np.int64]
+    intents: NDArray[np.int8]
+
+
+@dataclass(frozen=True, eq=False)
+class SimulatedStreams:
+    """One stretch of a session. ``emg``: times (n,) int64, values (n, 8) float64 of kind
+    ``emg_kind``; ``motor``, ``joint_angle``, ``pressure``: times (m,) int64, values (m,)."""
+
+    emg_kind: EmgKind
+    emg: SampleStream
+    motor: SampleStream
+    joint_angle: SampleStream
+    pressure: SampleStream
+    labels: LabelStream
+
+
+def duration_steps(duration_s: float) -> int:
+    """Simulation steps in ``duration_s``, which must be a multiple of 10 ms."""
+    ticks = round(duration_s * 1e9 / TICK_PERIOD_NS)
+    if ticks < 0 or abs(ticks * TICK_PERIOD_NS - duration_s * 1e9) > 1.0:
+        raise ValueError(f"duration {duration_s!r} s is not a non-negative multiple of 10 ms")
+    return ticks * STEPS_PER_TICK
+
+
+@dataclass(frozen=True)
+class _Performed:
+    """A protocol step as this subject performs it, in simulation steps from the start: the
+    muscles switch to the instruction's drive after a reaction time, the motor to its
+    commanded end when the experimenter sends the command."""
+
+    start: int
+    end: int
+    label: int
+    arm_off_table: bool
+    muscle_switch: int
+    open_drive: float
+    close_drive: float
+    motor_switch: int | None
+    retract: bool
+
+
+class _Linear:
+    """y[k+1] = a·y[k] + b·x[k]; ``run`` returns y[k] before each update, shape (n,)."""
+
+    def __init__(self, a: float, b: float, initial: float) -> None:
+        self._num, self._den = np.array([b]), np.array([1.0, -a])
+        self.value = initial
+        self._state = np.array([a * initial])  # lfilter's zi for y[-1] = initial
+
+    def run(self, inputs: Array) -> Array:
+        if inputs.shape[0] == 0:
+            return np.empty(0)
+        after, self._state = lfilter(self._num, self._den, inputs, zi=self._state)
+        before: Array = np.concatenate([[self.value], after[:-1]])
+        self.value = float(after[-1])
+        return before
+
+
+def _first_order(time_constant_s: float, initial: float) -> _Linear:
+    alpha = 1.0 - math.exp(-STEP_S / time_constant_s)
+    return _Linear(1.0 - alpha, alpha, initial)
+
+
+def _in_force(
+    steps: Array | NDArray[np.int64], times: list[int], values: Array, carried: float
+) -> Array:
+    """The value of the latest event with time ≤ each step, ``carried`` before the first."""
+    if not times:
+        return np.full(steps.shape[0], carried)
+    position = np.searchsorted(np.asarray(times, dtype=np.int64), steps, side="right") - 1
+    result: Array = np.where(position >= 0, values[np.maximum(position, 0)], carried)
+    return result
+
+
+class SessionGenerator:
+    """One recording of a subject performing ``steps`` (finite: the last step then holds for
+    ever; or endless). ``parameters`` already have the switched-off effects removed."""
+
+    def __init__(
+        self,
+        parameters: SubjectParameters,
+        steps: Iterable[ProtocolStep],
+        *,
+        placement: Placement,
+        seed: Sequence[int],
+        emg_kind: EmgKind = "envelope",
+        start_time_ns: int = 0,
+    ) -> None:
+        if start_time_ns < 0 or start_time_ns % TICK_PERIOD_NS:
+            raise ValueError(f"start_time_ns {start_time_ns} is not a multiple of 10 ms >= 0")
+        self.parameters = parameters
+        self.placement = placement
+        self.emg_kind: EmgKind = emg_kind
+        self.start_time_ns = start_time_ns
+        self._steps: Iterator[ProtocolStep] = iter(steps)
+        self._performance = np.random.default_rng([*seed, 1])
+        self._emg_noise = np.random.default_rng([*seed, 2])
+        self._body_noise = np.random.default_rng([*seed, 3])
+        self._pending: deque[_Performed] = deque()
+        self._exhausted = False
+        self._step = 0
+        # Before the session the subject relaxes with the tendon extended (paper, Table I).
+        self._drives = (0.0, 0.0)
+        self._retract = False
+        p = parameters
+        self._open = _first_order(p.emg.activation_time_constant_s, 0.0)
+        self._close = _first_order(p.emg.activation_time_constant_s, 0.0)
+        self._effort = _Linear(math.exp(-STEP_S / p.fatigue.recovery_time_constant_s), STEP_S, 0.0)
+        self._finger = _first_order(p.hand.time_constant_s, p.hand.rest_rad)
+        self._motor_position = p.motor.extended_counts
+        self._motor_velocity = 0.0
+        self._carrier = np.zeros(EMG_CHANNELS)
+
+    @property
+    def time_ns(self) -> int:
+        """Sensor time at which the next block starts."""
+        return self.start_time_ns + self._step * STEP_NS
+
+    def _perform(self, step: ProtocolStep) -> _Performed:
+        emg = self.parameters.emg
+        rng = self._performance
+        jitter = emg.reaction_jitter_s
+        reaction = float(rng.uniform(emg.reaction_time_s - jitter, emg.reaction_time_s + jitter))
+        effort = float(rng.uniform(*emg.effort_range))
+        start, end = step.start_ns // STEP_NS, step.end_ns // STEP_NS
+        motor_time = step.motor_time_ns
+        return _Performed(
+            start=start,
+            end=end,
+            label=int(step.label),
+            arm_off_table=not step.condition.arm_on_table,
+            # A cue shorter than the reaction time is still obeyed, just before the next.
+            muscle_switch=min(start + round(reaction / STEP_S), end - 1),
+            open_drive=effort if step.instruction == Intent.OPEN else 0.0,
+            close_drive=effort if step.instruction == Intent.CLOSE else 0.0,
+            motor_switch=None if motor_time is None else motor_time // STEP_NS,
+            retract=step.motor_command == MotorCommand.RETRACT_TENDON,
+        )
+
+    def _fill(self, first: int, stop: int) -> list[_Performed]:
+        """The performed steps in force anywhere in [first, stop), oldest first."""
+        while not self._exhausted and (not self._pending or self._pending[-1].start < stop):
+            step = next(self._steps, None)
+            if step is None:
+                self._exhausted = True
+                if not self._pending:
+                    raise ValueError("a simulated session needs at least one protocol step")
+                self._pending[-1] = dataclasses.replace(self._pending[-1], end=_FOREVER)
+            else:
+                self._pending.append(self._perform(step))
+        while len(self._pending) > 1 and self._pending[0].end <= first:
+            self._pending.popleft()
+        return [p for p in self._pending if p.start < stop]
+
+    def next_block(self, duration_s: float) -> SimulatedStreams:
+        """The next ``duration_s`` seconds (a multiple of 10 ms) of the session."""
+        n = duration_steps(duration_s)
+        first = self._step
+        steps = np.arange(first, first + n, dtype=np.int64)
+        performed = self._fill(first, first + n) if n else []
+        self._step += n
+        return self._block(steps, performed)
+
+    def _block(self, steps: NDArray[np.int64], performed: list[_Performed]) -> SimulatedStreams:
+        p = self.parameters
+        n = steps.shape[0]
+        if n:
+            starts = np.array([x.start for x in performed], dtype=np.int64)
+            current = np.searchsorted(starts, steps, side="right") - 1
+            labels = np.array([x.label for x in performed], dtype=np.int8)[current]
+            off_table = np.array([x.arm_off_table for x in performed])[current]
+        else:
+            labels, off_table = np.empty(0, dtype=np.int8), np.empty(0, dtype=bool)
+        open_a, close_a, retract = self._drive_and_motor_targets(steps, performed)
+        effort = self._effort.run(open_a + close_a)
+        # Fatigue lowers the drive the subject reaches (paper: stroke subjects tire fast).
+        fatigue = fatigue_level(effort, p.fatigue)
+        strength = 1.0 - p.fatigue.amplitude_loss * fatigue
+        open_a, close_a = open_a * strength, close_a * strength
+        position, velocity = self._run_motor(retract)
+        stroke = p.motor.stroke_counts
+        tendon = np.clip((position - p.motor.extended_counts) / stroke, 0.0, 1.0)
+        speed = velocity / stroke  # full strokes per second, positive while retracting
+        hand = p.hand
+        # The finger reaches the end of its voluntary range well before full drive.
+        closing = np.minimum(close_a / hand.full_range_drive, 1.0)
+        opening = np.minimum(open_a / hand.full_range_drive, 1.0)
+        voluntary = (
+            hand.rest_rad
+            + (hand.fist_rad - hand.rest_rad) * closing
+            - hand.open_range_rad * opening
+        )
+        # The retracted tendon holds the finger open; closing only flexes it by the slack.
+        held_open = hand.device_open_rad + hand.compliance_rad * close_a
+        limit = hand.fist_rad * (1.0 - tendon) + held_open * tendon
+        joint = self._finger.run(np.minimum(voluntary, limit))
+        pressure = (
+            hand.pressure_base_n
+            + hand.pressure_stiffness_n_per_rad * tendon * np.maximum(voluntary - joint, 0.0)
+            + hand.pressure_grip_n * close_a * (1.0 - tendon)
+        )
+        ticks = steps % STEPS_PER_TICK == 0
+        z = self._body_noise.standard_normal((int(ticks.sum()), 2))
+        tick_times = self.start_time_ns + steps[ticks] * STEP_NS
+        vibration = p.motor_artefacts.joint_noise_per_speed_rad * np.abs(speed[ticks])
+        joint_noise = hand.joint_noise_rad + vibration
+        every = 1 if self.emg_kind == "raw" else STEPS_PER_ENVELOPE
+        sampled = steps % every == 0
+        level = self._emg_level(
+            steps[sampled],
+            open_a[sampled],
+            close_a[sampled],
+            off_table[sampled],
+            speed[sampled],
+        )
+        emg = self._emg_samples(level, fatigue[sampled])
+        return SimulatedStreams(
+            emg_kind=self.emg_kind,
+            emg=SampleStream(self.start_time_ns + steps[sampled] * STEP_NS, emg),
+            motor=SampleStream(tick_times, np.round(position[ticks])),  # whole encoder counts
+            joint_angle=SampleStream(tick_times.copy(), joint[ticks] + joint_noise * z[:, 0]),
+            pressure=SampleStream(
+                tick_times.copy(),
+                np.maximum(pressure[ticks] + hand.pressure_noise_n * z[:, 1], 0.0),
+            ),
+            labels=LabelStream(tick_times.copy(), labels[ticks]),
+        )
+
+    def _drive_and_motor_targets(
+        self, steps: NDArray[np.int64], performed: list[_Performed]
+    ) -> tuple[Array, Array, NDArray[np.bool_]]:
+        """Muscle activations (n,) and whether the motor is commanded to retract (n,)."""
+        if steps.shape[0] == 0:
+            return np.empty(0), np.empty(0), np.empty(0, dtype=bool)
+        first, stop = int(steps[0]), int(steps[-1]) + 1
+        # Events before ``first`` were applied in earlier blocks; their result is carried.
+        muscle = [x for x in performed if first <= x.muscle_switch < stop]
+        times = [x.muscle_switch for x in muscle]
+        opens = np.array([x.open_drive for x in muscle])
+        closes = np.array([x.close_drive for x in muscle])
+        open_target = _in_force(steps, times, opens, self._drives[0])
+        close_target = _in_force(steps, times, closes, self._drives[1])
+        self._drives = (float(open_target[-1]), float(close_target[-1]))
+        motor = [
+            (x.motor_switch, float(x.retract))
+            for x in performed
+            if x.motor_switch is not None and first <= x.motor_switch < stop
+        ]
+        retract_values = np.array([value for _, value in motor])
+        retract_times = [time for time, _ in motor]
+        retract = _in_force(steps, retract_times, retract_values, float(self._retract)) > 0.5
+        self._retract = bool(retract[-1])
+        return self._open.run(open_target), self._close.run(close_target), retract
+
+    def _run_motor(self, retract: NDArray[np.bool_]) -> tuple[Array, Array]:
+        """Encoder position (n,) and the velocity that brought it there (n,), counts/s."""
+        motor = self.parameters.motor
+        n = retract.shape[0]
+        positions, velocities = np.empty(n), np.empty(n)
+        position, velocity = self._motor_position, self._motor_velocity
+        limit, tau = motor.max_speed_counts_per_s, motor.time_constant_s
+        for i, up in enumerate(retract.tolist()):
+            positions[i], velocities[i] = position, velocity
+            target = motor.retracted_counts if up else motor.extended_counts
+            velocity = min(max((target - position) / tau, -limit), limit)
+            position += velocity * STEP_S
+        self._motor_position, self._motor_velocity = position, velocity
+        return positions, velocities
+
+    def _emg_level(
+        self,
+        steps: NDArray[np.int64],
+        open_a: Array,
+        close_a: Array,
+        off_table: NDArray[np.bool_],
+        speed: Array,
+    ) -> Array:
+        """Noise-free EMG level (m, 8) in Myo units at the sampled steps (m,)."""
+        p = self.parameters
+        emg, pose = p.emg, p.arm_off_table
+        off = off_table.astype(np.float64)
+        rotation = (
+            self.placement.rotation_at(steps.astype(np.float64) * STEP_S)
+            + pose.rotation_channels * off
+        )
+        # The band turned by δ puts electrode c over the tissue formerly at angle c − δ.
+        angles = CHANNEL_ANGLES[None, :] - rotation[:, None]
+        extensors, flexors = emg.extensors.pattern(angles), emg.flexors.pattern(angles)
+        open_co = emg.open_co_activation + pose.added_open_co_activation * off
+        reflex = p.stretch_reflex * np.maximum(speed, 0.0)  # only while the flexors stretch
+        flexor_drive = (
+            emg.rest_flexor_tone
+            + pose.added_flexor_tone * off
+            + emg.close_amplitude * (close_a + reflex)
+            + emg.open_amplitude * open_co * open_a
+        )
+        extensor_drive = (
+            emg.open_amplitude * open_a + emg.close_amplitude * emg.close_co_activation * close_a
+        )
+        tissue = flexor_drive[:, None] * flexors + extensor_drive[:, None] * extensors
+        pose_gains = np.where(off[:, None] > 0, pose.gains[None, :], 1.0)
+        gains = self.placement.seat_gains[None, :] * pose_gains
+        artefact = p.motor_artefacts.emg_per_speed[None, :] * np.abs(speed)[:, None]
+        level: Array = gains * tissue + emg.floor[None, :] + artefact
+        return level
+
+    def _emg_samples(self, level: Array, fatigue: Array) -> Array:
+        """Myo samples (m, 8) around ``level``: envelope or raw, integers as the Myo sends."""
+        emg = self.parameters.emg
+        m = level.shape[0]
+        if self.emg_kind == "raw":
+            carrier = self._colour(self._emg_noise.standard_normal((m, EMG_CHANNELS)), fatigue)
+            # Zero-mean samples whose mean absolute value is half the level (|N(0, σ)| has
+            # mean σ·sqrt(2/π)), in the Myo's int8 range.
+            scaled = np.round(0.5 * level * math.sqrt(math.pi / 2) * carrier)
+            raw: Array = np.clip(scaled, *RAW_LIMITS)
+            return raw
+        z = self._emg_noise.standard_normal((m, 2 * EMG_CHANNELS))
+        sigma = emg.noise_relative  # log-normal with mean 1: the level is the mean
+        noisy = level * np.exp(sigma * z[:, :EMG_CHANNELS] - sigma**2 / 2)
+        additive = emg.noise_absolute * z[:, EMG_CHANNELS:]
+        envelope: Array = np.maximum(np.round(noisy + additive), 0.0)
+        return envelope
+
+    def _colour(self, white: Array, fatigue: Array) -> Array:
+        """Unit-variance AR(1) carrier with lag-one correlation ρ = raw_correlation·F: a
+        fatigued muscle's spectrum shifts to lower frequencies."""
+        rho = self.parameters.fatigue.raw_correlation * fatigue
+        if not np.any(rho):
+            self._carrier = white[-1].copy() if white.shape[0] else self._carrier
+            return white
+        scale = np.sqrt(1.0 - rho**2)
+        out = np.empty_like(white)
+        carrier = self._carrier
+        for i in range(white.shape[0]):
+            carrier = rho[i] * carrier + scale[i] * white[i]
+            out[i] = carrier
+        self._carrier = carrier
+        return out
