@@ -11,9 +11,15 @@ from pathlib import Path
 from orthosis.algorithm_config import Thresholds
 from orthosis.datasets.recording_source import SOURCE_HELP
 from orthosis.errors import OrthosisError
-from orthosis.evaluation import EvaluationRow, evaluate, load_recording, summarise
+from orthosis.evaluation import (
+    EvaluationRow,
+    evaluate,
+    evaluate_model,
+    load_recording,
+    summarise,
+)
 from orthosis.methods import METHODS, parse_method
-from orthosis.model_file import Method
+from orthosis.model_file import Method, load_model
 
 DATA_ROOT = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 LAB_SESSION = DATA_ROOT / "roam-orthosis" / "2022_12_14"
@@ -48,6 +54,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--thresholds", type=parse_thresholds, help="L^R,L^O,L^C, e.g. 0.5,0.5,0.5")
     parser.add_argument("--json", type=Path, dest="json_path", help="write results as JSON here")
+    parser.add_argument(
+        "--model",
+        type=Path,
+        help="evaluate this trained model file (orthosis train, a snapshot) instead of "
+        "training; --train, --train-full, --methods, --seed and --subsets then do not apply",
+    )
 
 
 def parse_method_argument(text: str) -> Method:
@@ -107,6 +119,8 @@ def format_table(rows: list[EvaluationRow]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.model is not None:
+        return run_model_file(args)
     train_path: Path = args.train or DEFAULT_TRAIN
     test_paths: list[Path] = args.test or DEFAULT_TESTS
     if args.train is None and not DEFAULT_TRAIN.exists():
@@ -136,33 +150,64 @@ def run(args: argparse.Namespace) -> int:
     print(f"motor-command accuracy, trained on {train_recording.name} (seed {args.seed})\n")
     print(format_table(rows))
     if args.json_path is not None:
-        document = {
-            "train": train_recording.name,
-            "train_full": full.name if full else None,
-            "seed": args.seed,
-            "results": [
-                {
-                    "method": row.method,
-                    "recording": row.recording,
-                    "motor_command_accuracy": row.motor_command_accuracy,
-                    "oracle_updates": row.oracle_updates,
-                    "ticks": row.ticks,
-                }
-                for row in rows
-            ],
-            "summary": [
-                {
-                    "method": s.method,
-                    "mean": s.mean,
-                    "std": s.std,
-                    "p_value_vs_dssm_partial": None
-                    if math.isnan(s.p_value_vs_reference)
-                    else s.p_value_vs_reference,
-                }
-                for s in summarise(rows)
-            ],
-        }
-        temporary = args.json_path.with_suffix(args.json_path.suffix + ".tmp")
-        temporary.write_text(json.dumps(document, indent=2))
-        temporary.replace(args.json_path)
+        write_json(
+            args.json_path,
+            rows,
+            {
+                "train": train_recording.name,
+                "train_full": full.name if full else None,
+                "seed": args.seed,
+            },
+        )
     return 0
+
+
+def run_model_file(args: argparse.Namespace) -> int:
+    if not args.test:
+        print("orthosis evaluate: --model needs --test recordings", file=sys.stderr)
+        return 2
+    try:
+        model = load_model(args.model)
+        rows = evaluate_model(model, [load_recording(p) for p in args.test], args.thresholds)
+    except OrthosisError as error:
+        print(f"orthosis evaluate: {error}", file=sys.stderr)
+        return 1
+    print(
+        f"motor-command accuracy of {args.model} ({model.document.method}, "
+        f"version {model.version})\n"
+    )
+    print(format_table(rows))
+    if args.json_path is not None:
+        write_json(args.json_path, rows, {"model": str(args.model), "model_version": model.version})
+    return 0
+
+
+def write_json(path: Path, rows: list[EvaluationRow], header: dict[str, object]) -> None:
+    """The results document, written atomically (never half a file)."""
+    document = {
+        **header,
+        "results": [
+            {
+                "method": row.method,
+                "recording": row.recording,
+                "motor_command_accuracy": row.motor_command_accuracy,
+                "oracle_updates": row.oracle_updates,
+                "ticks": row.ticks,
+            }
+            for row in rows
+        ],
+        "summary": [
+            {
+                "method": s.method,
+                "mean": s.mean,
+                "std": s.std,
+                "p_value_vs_dssm_partial": None
+                if math.isnan(s.p_value_vs_reference)
+                else s.p_value_vs_reference,
+            }
+            for s in summarise(rows)
+        ],
+    }
+    temporary = path.with_suffix(path.suffix + ".tmp")
+    temporary.write_text(json.dumps(document, indent=2))
+    temporary.replace(path)

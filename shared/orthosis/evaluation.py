@@ -83,19 +83,28 @@ def evaluate(
         if source is None:
             continue
         model = train(method, source, seed=seed, subsets=subsets)
-        for test in tests:
-            if test.labels is None:
-                raise InvalidInputError(f"test recording {test.name!r} has no labels")
-            result = run_model(model, test, thresholds)
-            rows.append(
-                EvaluationRow(
-                    method=method,
-                    recording=test.name,
-                    motor_command_accuracy=motor_command_accuracy(result.commands, test.labels),
-                    oracle_updates=result.oracle_updates,
-                    ticks=test.n_ticks,
-                )
+        rows.extend(evaluate_model(model, tests, thresholds))
+    return rows
+
+
+def evaluate_model(
+    model: Model, tests: Sequence[Recording], thresholds: Thresholds | None = None
+) -> list[EvaluationRow]:
+    """A trained model (e.g. from ``orthosis train`` or a live snapshot) on every test."""
+    rows = []
+    for test in tests:
+        if test.labels is None:
+            raise InvalidInputError(f"test recording {test.name!r} has no labels")
+        result = run_model(model, test, thresholds)
+        rows.append(
+            EvaluationRow(
+                method=model.document.method,
+                recording=test.name,
+                motor_command_accuracy=motor_command_accuracy(result.commands, test.labels),
+                oracle_updates=result.oracle_updates,
+                ticks=test.n_ticks,
             )
+        )
     return rows
 
 

@@ -165,3 +165,33 @@ def test_subset_outside_the_features_is_refused(tmp_path: Path) -> None:
     )
     assert result.returncode == 1
     assert "42" in result.stderr
+
+
+def test_a_trained_model_file_is_evaluated_as_trained(tmp_path: Path) -> None:
+    train_csv, test_csv = small_csv(tmp_path / "train.csv"), small_csv(tmp_path / "t.csv", 1800)
+    model = tmp_path / "model.json"
+    trained = orthosis(
+        "train", "--train", train_csv, "--method", "sm-partial", "--seed", "4", "-o", model
+    )
+    assert trained.returncode == 0, trained.stderr
+    from_file = orthosis(
+        "evaluate", "--model", model, "--test", test_csv, "--json", tmp_path / "m.json"
+    )
+    assert from_file.returncode == 0, from_file.stderr
+    fresh = orthosis(
+        "evaluate", "--train", train_csv, "--test", test_csv, "--methods", "sm-partial",
+        "--seed", "4", "--json", tmp_path / "f.json",
+    )  # fmt: skip
+    assert fresh.returncode == 0, fresh.stderr
+    by_file = json.loads((tmp_path / "m.json").read_text())["results"]
+    by_training = json.loads((tmp_path / "f.json").read_text())["results"]
+    assert by_file == by_training
+    assert json.loads((tmp_path / "m.json").read_text())["model_version"] == 0
+
+
+def test_a_broken_model_file_is_refused(tmp_path: Path) -> None:
+    model = tmp_path / "model.json"
+    model.write_text('{"format": "orthosis-model", "format_version": 1}')
+    result = orthosis("evaluate", "--model", model, "--test", small_csv(tmp_path / "t.csv"))
+    assert result.returncode == 1
+    assert "model.json" in result.stderr
