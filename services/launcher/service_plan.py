@@ -99,8 +99,8 @@ def plan(services: Sequence[str], inputs: PlanInputs) -> list[PlannedService]:
             sys.executable, "-m", f"orthosis_services.{name}",
             # Peers of our router, whatever ORTHOSIS_ZENOH_* the shell exports: they find each
             # other through it (gossip) and link directly, on loopback only, so a sample
-            # crosses one hop per stage instead of two (docs/performance.md: 4.8 → 3.3 ms
-            # end to end); monitors still connect to the router as clients.
+            # crosses one hop per stage instead of two (docs/performance.md: 3.4 → 3.1 ms
+            # end to end idle, 4.8 → 3.3 ms under load); monitors connect to the router.
             "--mode", "peer", "--connect", inputs.connect, "--listen", "tcp/127.0.0.1:0",
             *[argument for device in inputs.devices for argument in ("--device", device)],
             *service_arguments(name, inputs),
