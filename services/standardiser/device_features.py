@@ -19,7 +19,8 @@ from typing import Any, Literal
 import numpy as np
 
 from orthosis.errors import InvalidInputError
-from orthosis.features import EmgKind, FeatureAssembler, FeatureSpec
+from orthosis.feature_assembler import FeatureAssembler
+from orthosis.features import EmgKind, FeatureSpec
 from orthosis.keys import Modality
 from orthosis.messages import (
     EmgSample,

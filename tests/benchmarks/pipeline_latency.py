@@ -29,7 +29,8 @@ import zenoh
 
 from orthosis import keys
 from orthosis.algorithm_config import TICK_PERIOD_NS
-from orthosis.features import FeatureAssembler, FeatureSpec, SampleStream
+from orthosis.feature_assembler import FeatureAssembler
+from orthosis.features import FeatureSpec, SampleStream
 from orthosis.intents import INITIAL_MOTOR_COMMAND, next_motor_command
 from orthosis.keys import Modality
 from orthosis.messages import (

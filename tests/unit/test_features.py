@@ -14,9 +14,9 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from orthosis.errors import InvalidInputError
+from orthosis.feature_assembler import FeatureAssembler
 from orthosis.features import (
     DEFAULT_ENVELOPE_WINDOW_SAMPLES,
-    FeatureAssembler,
     FeatureSpec,
     SampleStream,
     assemble_features,
