@@ -14,8 +14,8 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from orthosis.errors import ModelFormatError
-from orthosis.keys import check_device_id
 from orthosis.model_file import Model
+from orthosis_services.bus.device_settings import DeviceIds
 from orthosis_services.bus.model_source import (
     check_model_paths,
     load_device_models,
@@ -42,7 +42,7 @@ class ModelServiceSettings(BaseSettings):
         frozen=True,
     )
 
-    devices: Annotated[list[str], NoDecode, Field(min_length=1)]
+    devices: DeviceIds
     model: Path | None = Field(None, description="model file of every device without its own")
     device_models: Annotated[dict[str, Path], NoDecode] = Field(
         default_factory=dict, description="per-device model files, e.g. d1=a.json,d2=b.json"
@@ -58,23 +58,6 @@ class ModelServiceSettings(BaseSettings):
         1.0, gt=0.0, description="silence after which a stream may restart its numbering"
     )
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
-
-    @field_validator("devices", mode="before")
-    @classmethod
-    def _split_devices(cls, value: Any) -> Any:
-        if isinstance(value, str):
-            return [part.strip() for part in value.split(",") if part.strip()]
-        return value
-
-    @field_validator("devices")
-    @classmethod
-    def _check_devices(cls, value: list[str]) -> list[str]:
-        for device in value:
-            check_device_id(device)
-        duplicates = sorted({device for device in value if value.count(device) > 1})
-        if duplicates:
-            raise ValueError(f"devices given more than once: {duplicates}")
-        return value
 
     @field_validator("device_models", mode="before")
     @classmethod

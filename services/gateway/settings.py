@@ -9,16 +9,10 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from orthosis.keys import check_device_id
+from orthosis_services.bus.device_settings import check_devices, split_comma_list
 
 SourceKind = Literal["simulated", "csv", "serial"]
 Pacing = Literal["realtime", "asap", "lockstep"]
-
-
-def _split(value: Any) -> Any:
-    if isinstance(value, str):
-        return [part.strip() for part in value.split(",") if part.strip()]
-    return value
 
 
 class GatewaySettings(BaseSettings):
@@ -58,17 +52,12 @@ class GatewaySettings(BaseSettings):
     @field_validator("devices", "recordings", "ports", "wait_for", mode="before")
     @classmethod
     def _split_lists(cls, value: Any) -> Any:
-        return _split(value)
+        return split_comma_list(value)
 
     @field_validator("devices")
     @classmethod
     def _check_devices(cls, value: list[str]) -> list[str]:
-        for device in value:
-            check_device_id(device)
-        duplicates = sorted({device for device in value if value.count(device) > 1})
-        if duplicates:
-            raise ValueError(f"devices given more than once: {duplicates}")
-        return value
+        return check_devices(value)
 
     @model_validator(mode="after")
     def _source_inputs(self) -> GatewaySettings:

@@ -3,12 +3,12 @@ variables, a ``--settings-file`` (dotenv), then these defaults."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Literal
 
-from pydantic import Field, field_validator
-from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from orthosis.keys import check_device_id
+from orthosis_services.bus.device_settings import DeviceIds
 
 
 class MotorBridgeSettings(BaseSettings):
@@ -20,7 +20,7 @@ class MotorBridgeSettings(BaseSettings):
         frozen=True,
     )
 
-    devices: Annotated[list[str], NoDecode, Field(min_length=1)]
+    devices: DeviceIds
     model_version: int | None = Field(
         None, ge=0, description="model version accepted from start, before any announcement"
     )
@@ -41,20 +41,3 @@ class MotorBridgeSettings(BaseSettings):
     max_position_counts: float = 5_600.0
     max_speed_counts_per_s: float = Field(6_000.0, gt=0.0)
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
-
-    @field_validator("devices", mode="before")
-    @classmethod
-    def _split_devices(cls, value: Any) -> Any:
-        if isinstance(value, str):
-            return [part.strip() for part in value.split(",") if part.strip()]
-        return value
-
-    @field_validator("devices")
-    @classmethod
-    def _check_devices(cls, value: list[str]) -> list[str]:
-        for device in value:
-            check_device_id(device)
-        duplicates = sorted({device for device in value if value.count(device) > 1})
-        if duplicates:
-            raise ValueError(f"devices given more than once: {duplicates}")
-        return value

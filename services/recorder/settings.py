@@ -4,12 +4,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Literal
 
-from pydantic import Field, field_validator, model_validator
-from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from orthosis.keys import check_device_id
+from orthosis_services.bus.device_settings import DeviceIds
 
 Compression = Literal["zstd", "lz4", "none"]
 
@@ -23,7 +23,7 @@ class RecorderSettings(BaseSettings):
         frozen=True,
     )
 
-    devices: Annotated[list[str], NoDecode, Field(min_length=1)]
+    devices: DeviceIds
     output: Path | None = Field(None, description="the MCAP file to write (never overwritten)")
     directory: Path | None = Field(
         None, description="write <devices>_<UTC time>.mcap into this directory instead"
@@ -43,23 +43,6 @@ class RecorderSettings(BaseSettings):
         1.0, gt=0.0, description="at most one rejection/drop event per device, topic and reason"
     )
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
-
-    @field_validator("devices", mode="before")
-    @classmethod
-    def _split_devices(cls, value: Any) -> Any:
-        if isinstance(value, str):
-            return [part.strip() for part in value.split(",") if part.strip()]
-        return value
-
-    @field_validator("devices")
-    @classmethod
-    def _check_devices(cls, value: list[str]) -> list[str]:
-        for device in value:
-            check_device_id(device)
-        duplicates = sorted({device for device in value if value.count(device) > 1})
-        if duplicates:
-            raise ValueError(f"devices given more than once: {duplicates}")
-        return value
 
     @model_validator(mode="after")
     def _one_destination(self) -> RecorderSettings:

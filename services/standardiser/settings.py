@@ -4,13 +4,13 @@ variables, a ``--settings-file`` (dotenv), then these defaults."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Literal
 
-from pydantic import Field, field_validator
-from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from orthosis.features import DEFAULT_ENVELOPE_WINDOW_SAMPLES
-from orthosis.keys import check_device_id
+from orthosis_services.bus.device_settings import DeviceIds
 
 
 class StandardiserSettings(BaseSettings):
@@ -22,7 +22,7 @@ class StandardiserSettings(BaseSettings):
         frozen=True,
     )
 
-    devices: Annotated[list[str], NoDecode, Field(min_length=1)]
+    devices: DeviceIds
     model: Path = Field(description="model file (orthosis train -o); later ones come announced")
     emg_kind: Literal["auto", "envelope", "raw"] = Field(
         "auto", description="auto: the kind of the device's first EMG sample"
@@ -42,20 +42,3 @@ class StandardiserSettings(BaseSettings):
         1.0, gt=0.0, description="silence after which a stream may restart its numbering"
     )
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
-
-    @field_validator("devices", mode="before")
-    @classmethod
-    def _split_devices(cls, value: Any) -> Any:
-        if isinstance(value, str):
-            return [part.strip() for part in value.split(",") if part.strip()]
-        return value
-
-    @field_validator("devices")
-    @classmethod
-    def _check_devices(cls, value: list[str]) -> list[str]:
-        for device in value:
-            check_device_id(device)
-        duplicates = sorted({device for device in value if value.count(device) > 1})
-        if duplicates:
-            raise ValueError(f"devices given more than once: {duplicates}")
-        return value
