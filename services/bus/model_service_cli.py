@@ -23,11 +23,9 @@ from orthosis_services.bus.model_source import (
 )
 from orthosis_services.bus.service_runtime import (
     add_service_arguments,
-    configure_logging,
+    parse_service_settings,
     run_service,
-    settings_from_args,
 )
-from orthosis_services.bus.zenoh_config import bus_settings_from_args
 
 logger = logging.getLogger(__name__)
 
@@ -123,13 +121,7 @@ def run_model_service(
     """Parse, validate (exit 2 on bad settings), load every device's model (exit 1 if one
     does not load), then run the service until SIGINT/SIGTERM."""
     add_service_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        settings = settings_from_args(settings_class, args)
-        bus = bus_settings_from_args(args)
-    except ValueError as error:  # pydantic's ValidationError or an unknown setting name
-        parser.error(str(error))
-    configure_logging(settings.log_level)
+    settings, bus = parse_service_settings(parser, argv, settings_class)
     try:
         models = load_device_models(settings.devices, settings.model, settings.device_models)
     except ModelFormatError as error:

@@ -26,6 +26,7 @@ from orthosis_services.bus.settings_loading import load_settings
 from orthosis_services.bus.zenoh_config import (
     BusSettings,
     add_bus_arguments,
+    bus_settings_from_args,
     make_zenoh_config,
 )
 
@@ -65,6 +66,21 @@ def settings_from_args(cls: type[S], args: argparse.Namespace) -> S:
         name: value for name, value in vars(args).items() if name in cls.model_fields
     }
     return load_settings(cls, given, getattr(args, "settings_file", None))
+
+
+def parse_service_settings(
+    parser: argparse.ArgumentParser, argv: list[str] | None, settings_class: type[S]
+) -> tuple[S, BusSettings]:
+    """Parse a service's command line into its settings and its bus settings, exiting with
+    code 2 and the reason on bad settings; then configure logging at the chosen level."""
+    args = parser.parse_args(argv)
+    try:
+        settings = settings_from_args(settings_class, args)
+        bus = bus_settings_from_args(args)
+    except ValueError as error:  # pydantic's ValidationError or an unknown setting name
+        parser.error(str(error))
+    configure_logging(getattr(settings, "log_level", "INFO"))
+    return settings, bus
 
 
 def configure_logging(level: str) -> None:

@@ -11,10 +11,8 @@ from pathlib import Path
 from orthosis.errors import OrthosisError
 from orthosis_services.bus import (
     add_service_arguments,
-    bus_settings_from_args,
-    configure_logging,
+    parse_service_settings,
     run_service,
-    settings_from_args,
 )
 from orthosis_services.gateway.csv_source import CsvSource
 from orthosis_services.gateway.serial_source import SerialLineSource, open_serial_port
@@ -114,13 +112,7 @@ def close_sources(sources: dict[str, SensorSource]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        settings = settings_from_args(GatewaySettings, args)
-        bus = bus_settings_from_args(args)
-    except ValueError as error:  # pydantic's ValidationError or an unknown setting name
-        parser.error(str(error))
-    configure_logging(settings.log_level)
+    settings, bus = parse_service_settings(parser, argv, GatewaySettings)
     try:
         sources = open_sources(settings)
     except (OrthosisError, OSError) as error:

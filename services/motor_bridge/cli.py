@@ -6,10 +6,8 @@ import argparse
 
 from orthosis_services.bus import (
     add_service_arguments,
-    bus_settings_from_args,
-    configure_logging,
+    parse_service_settings,
     run_service,
-    settings_from_args,
 )
 from orthosis_services.motor_bridge.service import SERVICE, MotorBridge
 from orthosis_services.motor_bridge.settings import MotorBridgeSettings
@@ -54,13 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        settings = settings_from_args(MotorBridgeSettings, args)
-        bus = bus_settings_from_args(args)
-    except ValueError as error:  # pydantic's ValidationError or an unknown setting name
-        parser.error(str(error))
-    configure_logging(settings.log_level)
+    settings, bus = parse_service_settings(parser, argv, MotorBridgeSettings)
     return run_service(
         SERVICE, bus, lambda session, stop: MotorBridge(session, settings).serve(stop)
     )

@@ -8,10 +8,8 @@ from pathlib import Path
 
 from orthosis_services.bus import (
     add_service_arguments,
-    bus_settings_from_args,
-    configure_logging,
+    parse_service_settings,
     run_service,
-    settings_from_args,
 )
 from orthosis_services.recorder.service import SERVICE, Recorder
 from orthosis_services.recorder.settings import RecorderSettings
@@ -62,11 +60,5 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        settings = settings_from_args(RecorderSettings, args)
-        bus = bus_settings_from_args(args)
-    except ValueError as error:  # pydantic's ValidationError or an unknown setting name
-        parser.error(str(error))
-    configure_logging(settings.log_level)
+    settings, bus = parse_service_settings(parser, argv, RecorderSettings)
     return run_service(SERVICE, bus, lambda session, stop: Recorder(session, settings).serve(stop))

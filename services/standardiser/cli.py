@@ -10,10 +10,8 @@ from orthosis.errors import ModelFormatError
 from orthosis.model_file import load_model
 from orthosis_services.bus import (
     add_service_arguments,
-    bus_settings_from_args,
-    configure_logging,
+    parse_service_settings,
     run_service,
-    settings_from_args,
 )
 from orthosis_services.standardiser.service import SERVICE, Standardiser
 from orthosis_services.standardiser.settings import StandardiserSettings
@@ -67,13 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        settings = settings_from_args(StandardiserSettings, args)
-        bus = bus_settings_from_args(args)
-    except ValueError as error:  # pydantic's ValidationError or an unknown setting name
-        parser.error(str(error))
-    configure_logging(settings.log_level)
+    settings, bus = parse_service_settings(parser, argv, StandardiserSettings)
     try:
         model = load_model(settings.model)
     except ModelFormatError as error:
