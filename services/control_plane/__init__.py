@@ -1,0 +1,1 @@
+"""The therapists' control plane: FastAPI service, SQLite store, web page."""

@@ -1,0 +1,1 @@
+"""Recording tools: MCAP reading, repair, import of data sets, inspection."""
