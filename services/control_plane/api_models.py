@@ -1,0 +1,114 @@
+"""The JSON bodies of the HTTP API (requests and responses), as pydantic models, so that the
+OpenAPI schema states exactly what goes in and comes out."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from orthosis.algorithm_config import OracleSettings, Thresholds
+
+Watchdog = Literal["ok", "holding", "override", "unknown"]
+# Names, not the wire's integers: the page and scripts read them.
+IntentName = Literal["relax", "open", "close"]
+MotorCommandName = Literal["extend_tendon", "retract_tendon"]
+
+
+class DeviceStatus(BaseModel):
+    device: str
+    online: bool = Field(description="some service of the device holds a liveliness token")
+    services: list[str] = Field(description="services present for the device")
+    model_version: int | None = Field(description="model version of the latest intent or model")
+    oracle_updates: int | None
+    intent: IntentName | None = Field(description="latest intent")
+    motor_command: MotorCommandName | None = Field(description="latest motor command")
+    config_version: int = Field(description="the current (stored) config version")
+    applied_version: int | None = Field(description="config version inference last confirmed")
+    rates_hz: dict[str, float] = Field(description="messages per second by topic, recent window")
+    last_error: str | None = Field(description="the latest warning or error event")
+    watchdog: Watchdog = Field(description="source of the latest motor command")
+
+
+class ConfigView(BaseModel):
+    config_version: int = Field(description="0: nothing set yet, the model's own settings")
+    applied_version: int | None = Field(description="config version inference last confirmed")
+    thresholds: Thresholds
+    oracle: OracleSettings
+
+
+class ConfigApplied(BaseModel):
+    """Answered only once inference confirmed the version."""
+
+    config_version: int
+    applied_version: int
+
+
+SnapshotName = Annotated[str, Field(min_length=1, max_length=200)]
+
+
+class SnapshotCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: SnapshotName
+    note: Annotated[str, Field(max_length=4000)] = ""
+
+
+class SnapshotView(BaseModel):
+    id: int
+    device: str
+    name: str
+    note: str
+    created_wall_ns: int
+    created_by: str
+    automatic: bool
+    model_version: int
+    oracle_updates: int
+
+
+class SnapshotDetail(SnapshotView):
+    model: dict[str, Any] = Field(description="the model document (orthosis model format)")
+
+
+class ClassDrift(BaseModel):
+    intent: IntentName
+    mean_shift: float = Field(description="Euclidean distance of the class means, averaged")
+    max_shift: float = Field(description="largest distance of one learner's class means")
+
+
+class SnapshotComparison(BaseModel):
+    snapshot: SnapshotView
+    other: SnapshotView
+    model_version_difference: int = Field(description="other minus snapshot")
+    oracle_updates_difference: int = Field(description="other minus snapshot")
+    class_drift: list[ClassDrift] = Field(description="per-class means drift over learners")
+    comparable: bool = Field(description="same features and learner subsets")
+    reason: str | None = Field(description="why the means cannot be compared, if not")
+
+
+class RestoreResult(BaseModel):
+    model_version: int = Field(description="the version inference now runs")
+    snapshot_id: int
+
+
+class AuditView(BaseModel):
+    id: int
+    wall_time_ns: int
+    who: str
+    role: str
+    device: str
+    action: str
+    before: Any
+    after: Any
+
+
+class StreamItem(BaseModel):
+    """One ``intent`` event of the live stream."""
+
+    tick: int
+    sensor_time_ns: int
+    probabilities: list[float] = Field(description="ensemble probabilities relax, open, close")
+    intent: IntentName
+    motor_command: MotorCommandName | None
+    model_version: int
+    config_version: int

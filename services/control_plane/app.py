@@ -1,0 +1,116 @@
+"""The FastAPI application: routes under ``/api``, the web page at ``/``. ``create_app`` wires
+settings, the open Zenoh session, the database and the pipeline link; nothing runs at import.
+The link starts (declares its Zenoh entities) in the app's lifespan and stops with it."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+import zenoh
+from fastapi import FastAPI, Request
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from orthosis_services.control_plane.auth import TokenRegistry, build_registry
+from orthosis_services.control_plane.calibration import CalibrationDeps
+from orthosis_services.control_plane.config_changes import ConfigChanges
+from orthosis_services.control_plane.errors import (
+    ChangeRejectedError,
+    CorruptSnapshotError,
+    ModelUnavailableError,
+    NotAcknowledgedError,
+    SnapshotNotFoundError,
+    UnknownDeviceError,
+)
+from orthosis_services.control_plane.pipeline_link import PipelineLink
+from orthosis_services.control_plane.routes.audit import audit_router
+from orthosis_services.control_plane.routes.calibration import calibration_router
+from orthosis_services.control_plane.routes.config import config_router
+from orthosis_services.control_plane.routes.devices import devices_router
+from orthosis_services.control_plane.routes.health import health_router
+from orthosis_services.control_plane.routes.snapshots import snapshots_router
+from orthosis_services.control_plane.routes.stream import stream_router
+from orthosis_services.control_plane.settings import ControlPlaneSettings
+from orthosis_services.control_plane.snapshots import Snapshots
+from orthosis_services.control_plane.store import Store
+
+STATIC_DIRECTORY = Path(__file__).parent / "static"
+API_VERSION = "1"
+
+
+def create_app(
+    settings: ControlPlaneSettings,
+    session: zenoh.Session,
+    *,
+    registry: TokenRegistry | None = None,
+) -> FastAPI:
+    """The application. ``registry`` defaults to the tokens of ``settings`` (raising
+    ``InsecureSecretError`` on weak ones outside development)."""
+    if registry is None:
+        registry = build_registry(
+            settings.tokens_file, settings.tokens, development=settings.development
+        )
+    store = Store(settings.database)
+    link = PipelineLink(session, store, settings)
+    config_changes = ConfigChanges(store, link, ack_timeout_s=settings.ack_timeout_s)
+    snapshots = Snapshots(store, link, settings)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        link.start()
+        try:
+            yield
+        finally:
+            link.close()
+            store.close()
+
+    app = FastAPI(
+        title="orthosis control plane",
+        version=API_VERSION,
+        description="Therapists tune thresholds, manage model snapshots and calibrate; "
+        "monitors watch. Every call needs `Authorization: Bearer <token>`.",
+        lifespan=lifespan,
+    )
+    app.state.token_registry = registry
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=list(settings.cors_origins),
+            allow_methods=["GET", "PUT", "POST", "DELETE"],
+            allow_headers=["Authorization", "Content-Type"],
+        )
+    _add_error_handlers(app)
+    app.include_router(health_router(), prefix="/api")
+    app.include_router(devices_router(link, store), prefix="/api")
+    app.include_router(config_router(link, config_changes), prefix="/api")
+    app.include_router(snapshots_router(link, snapshots, store), prefix="/api")
+    app.include_router(audit_router(store), prefix="/api")
+    app.include_router(stream_router(link), prefix="/api")
+    deps = CalibrationDeps(
+        session=session, save_and_deploy=snapshots.save_and_deploy, audit=snapshots.audit
+    )
+    app.include_router(calibration_router(deps), prefix="/api")
+    # Last: the page at "/" must not shadow any /api route.
+    app.mount("/", StaticFiles(directory=STATIC_DIRECTORY, html=True), name="page")
+    return app
+
+
+def _add_error_handlers(app: FastAPI) -> None:
+    """Our errors → clear 4xx/5xx answers (each route declares the ones it can give)."""
+    statuses: dict[type[Exception], int] = {
+        UnknownDeviceError: 404,
+        SnapshotNotFoundError: 404,
+        CorruptSnapshotError: 409,
+        ChangeRejectedError: 409,
+        ModelUnavailableError: 502,
+        NotAcknowledgedError: 504,
+    }
+    for error_type, code in statuses.items():
+
+        async def handle(_request: Request, error: Exception, code: int = code) -> JSONResponse:
+            return JSONResponse({"detail": str(error)}, status_code=code)
+
+        app.add_exception_handler(error_type, handle)

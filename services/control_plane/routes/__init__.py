@@ -1,0 +1,1 @@
+"""The HTTP routes of the control plane, one module per resource."""

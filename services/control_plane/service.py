@@ -1,0 +1,63 @@
+"""The control plane as a service like the others: ``serve(session, stop)`` runs uvicorn on
+the FastAPI app in a thread of its own until ``stop`` is set, then shuts it down cleanly."""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import uvicorn
+import zenoh
+
+from orthosis_services.control_plane.app import create_app
+from orthosis_services.control_plane.auth import TokenRegistry
+from orthosis_services.control_plane.errors import ControlPlaneError
+from orthosis_services.control_plane.settings import ControlPlaneSettings
+
+logger = logging.getLogger(__name__)
+
+SERVICE = "control-plane"
+SERVER_POLL_S = 0.2
+
+
+class ControlPlane:
+    """Receives an open session and the checked token registry; ``serve`` blocks."""
+
+    def __init__(
+        self, session: zenoh.Session, settings: ControlPlaneSettings, registry: TokenRegistry
+    ) -> None:
+        self._session = session
+        self._settings = settings
+        self._registry = registry
+
+    def serve(self, stop: threading.Event) -> None:
+        settings = self._settings
+        app = create_app(settings, self._session, registry=self._registry)
+        server = uvicorn.Server(
+            uvicorn.Config(
+                app,
+                host=settings.host,
+                port=settings.port,
+                log_level=settings.log_level.lower(),
+                access_log=settings.log_level == "DEBUG",
+                lifespan="on",
+                # Streams end within a poll of the link stopping; do not wait longer.
+                timeout_graceful_shutdown=5,
+            )
+        )
+        # Not the main thread: uvicorn leaves signal handling to run_service.
+        thread = threading.Thread(target=server.run, name="control-plane http", daemon=True)
+        thread.start()
+        announced = False
+        while not stop.wait(SERVER_POLL_S):
+            if not thread.is_alive():
+                break
+            if server.started and not announced:
+                announced = True
+                logger.info("%s listening on http://%s:%d", SERVICE, settings.host, settings.port)
+        server.should_exit = True
+        thread.join(10.0)
+        if not server.started:
+            raise ControlPlaneError(
+                f"the HTTP server did not start on {settings.host}:{settings.port} (port in use?)"
+            )

@@ -1,0 +1,311 @@
+"""The control plane's SQLite database: each device's current config, model snapshots and the
+audit log. One connection guarded by a lock (callers come from many threads), WAL journal,
+schema created on first open and migrated by numbered steps recorded in ``user_version``."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from orthosis.errors import InvalidInputError, ModelFormatError
+from orthosis.messages import DeviceConfig, decode, encode
+from orthosis.model_file import Model, model_from_dict
+from orthosis_services.control_plane.errors import (
+    ControlPlaneError,
+    CorruptSnapshotError,
+    SnapshotNotFoundError,
+)
+
+# The format of a snapshot's stored model data (the model document has its own version too).
+SNAPSHOT_FORMAT_VERSION = 1
+
+# Migration n brings the schema from version n-1 to n; never edit a released step, add one.
+_MIGRATIONS: tuple[str, ...] = (
+    """
+    CREATE TABLE device_config (
+        device TEXT PRIMARY KEY,
+        config_version INTEGER NOT NULL,
+        document TEXT NOT NULL
+    );
+    CREATE TABLE snapshot (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        device TEXT NOT NULL,
+        name TEXT NOT NULL,
+        note TEXT NOT NULL,
+        created_wall_ns INTEGER NOT NULL,
+        created_by TEXT NOT NULL,
+        automatic INTEGER NOT NULL,
+        model_version INTEGER NOT NULL,
+        oracle_updates INTEGER NOT NULL,
+        format_version INTEGER NOT NULL,
+        model TEXT NOT NULL
+    );
+    CREATE INDEX snapshot_device ON snapshot (device, id);
+    CREATE TABLE audit (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        wall_time_ns INTEGER NOT NULL,
+        who TEXT NOT NULL,
+        role TEXT NOT NULL,
+        device TEXT NOT NULL,
+        action TEXT NOT NULL,
+        before TEXT NOT NULL,
+        after TEXT NOT NULL
+    );
+    """,
+)
+SCHEMA_VERSION = len(_MIGRATIONS)
+
+
+class DatabaseVersionError(ControlPlaneError):
+    """The database was written by a newer control plane than this one."""
+
+
+@dataclass(frozen=True)
+class SnapshotRow:
+    """A snapshot's metadata; its model is loaded (and validated) separately."""
+
+    id: int
+    device: str
+    name: str
+    note: str
+    created_wall_ns: int
+    created_by: str
+    automatic: bool
+    model_version: int
+    oracle_updates: int
+
+
+@dataclass(frozen=True)
+class AuditRow:
+    id: int
+    wall_time_ns: int
+    who: str
+    role: str
+    device: str
+    action: str
+    before: Any
+    after: Any
+
+
+_SNAPSHOT_COLUMNS = (
+    "id, device, name, note, created_wall_ns, created_by, automatic, model_version, oracle_updates"
+)
+
+
+class Store:
+    """The database. Every method is one transaction and safe from any thread."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._lock = threading.Lock()
+        self._connection = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
+        self._connection.execute("PRAGMA journal_mode=WAL")
+        self._connection.execute("PRAGMA foreign_keys=ON")
+        self._migrate()
+
+    def close(self) -> None:
+        with self._lock:
+            self._connection.close()
+
+    def _migrate(self) -> None:
+        with self._lock:
+            (version,) = self._connection.execute("PRAGMA user_version").fetchone()
+            if version > SCHEMA_VERSION:
+                raise DatabaseVersionError(
+                    f"{self.path}: schema version {version} is newer than this control plane's "
+                    f"{SCHEMA_VERSION}"
+                )
+            for number in range(version + 1, SCHEMA_VERSION + 1):
+                self._connection.executescript(
+                    f"BEGIN; {_MIGRATIONS[number - 1]} PRAGMA user_version = {number}; COMMIT;"
+                )
+
+    # --- config -------------------------------------------------------------------------------
+
+    def config(self, device: str) -> DeviceConfig | None:
+        with self._lock:
+            row = self._connection.execute(
+                "SELECT document FROM device_config WHERE device = ?", (device,)
+            ).fetchone()
+        return None if row is None else decode(DeviceConfig, row[0])
+
+    def configured_devices(self) -> list[str]:
+        with self._lock:
+            rows = self._connection.execute("SELECT device FROM device_config").fetchall()
+        return sorted(row[0] for row in rows)
+
+    def save_config(self, config: DeviceConfig, audit: AuditEntry) -> None:
+        """Store ``config`` as its device's current one and audit the change, atomically."""
+        with self._lock, self._transaction():
+            self._connection.execute(
+                "INSERT INTO device_config (device, config_version, document) VALUES (?, ?, ?) "
+                "ON CONFLICT (device) DO UPDATE SET config_version = excluded.config_version, "
+                "document = excluded.document",
+                (config.device, config.config_version, encode(config).decode()),
+            )
+            self._insert_audit(audit)
+
+    # --- snapshots ----------------------------------------------------------------------------
+
+    def add_snapshot(
+        self,
+        device: str,
+        model: Model,
+        *,
+        name: str,
+        note: str,
+        created_by: str,
+        automatic: bool,
+        audit: AuditEntry | None,
+    ) -> SnapshotRow:
+        data = json.dumps(
+            {
+                "format_version": SNAPSHOT_FORMAT_VERSION,
+                "model": model.document.model_dump(mode="json"),
+            }
+        )
+        with self._lock, self._transaction():
+            cursor = self._connection.execute(
+                "INSERT INTO snapshot (device, name, note, created_wall_ns, created_by, automatic,"
+                " model_version, oracle_updates, format_version, model)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (device, name, note, time.time_ns(), created_by, int(automatic), model.version,
+                 model.document.oracle_updates, SNAPSHOT_FORMAT_VERSION, data),
+            )  # fmt: skip
+            snapshot_id = cursor.lastrowid
+            assert snapshot_id is not None
+            if audit is not None:
+                self._insert_audit(audit.with_after({**audit.after_dict(), "id": snapshot_id}))
+            return self._snapshot_row(snapshot_id)
+
+    def snapshots(self, device: str) -> list[SnapshotRow]:
+        with self._lock:
+            rows = self._connection.execute(
+                f"SELECT {_SNAPSHOT_COLUMNS} FROM snapshot WHERE device = ? ORDER BY id", (device,)
+            ).fetchall()
+        return [_snapshot_of(row) for row in rows]
+
+    def snapshot(self, snapshot_id: int) -> SnapshotRow:
+        with self._lock:
+            return self._snapshot_row(snapshot_id)
+
+    def snapshot_model(self, snapshot_id: int) -> Model:
+        """The snapshot's model, validated; ``CorruptSnapshotError`` saying what is wrong."""
+        with self._lock:
+            row = self._connection.execute(
+                "SELECT format_version, model FROM snapshot WHERE id = ?", (snapshot_id,)
+            ).fetchone()
+        if row is None:
+            raise SnapshotNotFoundError(f"no snapshot {snapshot_id}")
+        return _model_of(snapshot_id, row[0], row[1])
+
+    def delete_snapshot(self, snapshot_id: int, audit: AuditEntry) -> SnapshotRow:
+        with self._lock, self._transaction():
+            row = self._snapshot_row(snapshot_id)
+            self._connection.execute("DELETE FROM snapshot WHERE id = ?", (snapshot_id,))
+            self._insert_audit(audit)
+        return row
+
+    def _snapshot_row(self, snapshot_id: int) -> SnapshotRow:
+        row = self._connection.execute(
+            f"SELECT {_SNAPSHOT_COLUMNS} FROM snapshot WHERE id = ?", (snapshot_id,)
+        ).fetchone()
+        if row is None:
+            raise SnapshotNotFoundError(f"no snapshot {snapshot_id}")
+        return _snapshot_of(row)
+
+    # --- audit --------------------------------------------------------------------------------
+
+    def audit(self, entry: AuditEntry) -> None:
+        with self._lock, self._transaction():
+            self._insert_audit(entry)
+
+    def audit_entries(
+        self, *, device: str | None = None, after_id: int = 0, limit: int = 100
+    ) -> list[AuditRow]:
+        query = "SELECT id, wall_time_ns, who, role, device, action, before, after FROM audit"
+        query += " WHERE id > ?" + (" AND device = ?" if device is not None else "")
+        parameters: tuple[Any, ...] = (after_id,) if device is None else (after_id, device)
+        with self._lock:
+            rows = self._connection.execute(query + " ORDER BY id LIMIT ?", (*parameters, limit))
+            fetched = rows.fetchall()
+        return [
+            AuditRow(r[0], r[1], r[2], r[3], r[4], r[5], json.loads(r[6]), json.loads(r[7]))
+            for r in fetched
+        ]
+
+    def _insert_audit(self, entry: AuditEntry) -> None:
+        self._connection.execute(
+            "INSERT INTO audit (wall_time_ns, who, role, device, action, before, after)"
+            " VALUES (?, ?, ?, ?, ?, ?, ?)",
+            (time.time_ns(), entry.who, entry.role, entry.device, entry.action,
+             json.dumps(entry.before), json.dumps(entry.after)),
+        )  # fmt: skip
+
+    def _transaction(self) -> _Transaction:
+        return _Transaction(self._connection)
+
+
+@dataclass(frozen=True)
+class AuditEntry:
+    """One change: who (name, role) did what to which device, the state before and after."""
+
+    who: str
+    role: str
+    device: str
+    action: str
+    before: Any
+    after: Any
+
+    def after_dict(self) -> dict[str, Any]:
+        return dict(self.after) if isinstance(self.after, dict) else {"value": self.after}
+
+    def with_after(self, after: Any) -> AuditEntry:
+        return AuditEntry(self.who, self.role, self.device, self.action, self.before, after)
+
+
+class _Transaction:
+    """BEGIN IMMEDIATE … COMMIT, or ROLLBACK on an exception (the caller holds the lock)."""
+
+    def __init__(self, connection: sqlite3.Connection) -> None:
+        self._connection = connection
+
+    def __enter__(self) -> None:
+        self._connection.execute("BEGIN IMMEDIATE")
+
+    def __exit__(self, exc_type: object, exc: object, traceback: object) -> None:
+        self._connection.execute("COMMIT" if exc_type is None else "ROLLBACK")
+
+
+def _snapshot_of(row: tuple[Any, ...]) -> SnapshotRow:
+    return SnapshotRow(
+        id=row[0], device=row[1], name=row[2], note=row[3], created_wall_ns=row[4],
+        created_by=row[5], automatic=bool(row[6]), model_version=row[7], oracle_updates=row[8],
+    )  # fmt: skip
+
+
+def _model_of(snapshot_id: int, format_version: int, data: str) -> Model:
+    where = f"snapshot {snapshot_id}"
+    if format_version != SNAPSHOT_FORMAT_VERSION:
+        raise CorruptSnapshotError(
+            f"{where}: stored format version {format_version} is not supported "
+            f"(this control plane reads {SNAPSHOT_FORMAT_VERSION})"
+        )
+    try:
+        parsed = json.loads(data)
+    except json.JSONDecodeError as error:
+        raise CorruptSnapshotError(f"{where}: model data is not JSON: {error}") from None
+    if not isinstance(parsed, dict) or parsed.get("format_version") != format_version:
+        raise CorruptSnapshotError(f"{where}: model data lacks its format version")
+    model = parsed.get("model")
+    if not isinstance(model, dict):
+        raise CorruptSnapshotError(f"{where}: model data holds no model document")
+    try:
+        return model_from_dict(model)
+    except (ModelFormatError, InvalidInputError) as error:
+        raise CorruptSnapshotError(f"{where}: stored model is invalid: {error}") from None
