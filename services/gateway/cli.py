@@ -18,7 +18,7 @@ from orthosis_services.gateway.csv_source import CsvSource
 from orthosis_services.gateway.serial_source import SerialLineSource, open_serial_port
 from orthosis_services.gateway.service import SERVICE, Gateway
 from orthosis_services.gateway.settings import GatewaySettings
-from orthosis_services.gateway.simulated_source import SimulatedSource
+from orthosis_services.gateway.simulated_source import CueFollowingSource, SimulatedSource
 from orthosis_services.gateway.sources import SensorSource
 
 logger = logging.getLogger(__name__)
@@ -41,6 +41,10 @@ def build_parser() -> argparse.ArgumentParser:
     simulated = parser.add_argument_group("simulated source")
     simulated.add_argument("--seed", type=int, help="subject seed of the first device (0)")
     simulated.add_argument("--script", choices=["free", "abbreviated"], help="(free)")
+    simulated.add_argument(
+        "--follow-cues", action=argparse.BooleanOptionalAction,
+        help="free script: the subject follows the calibration cues published on the bus",
+    )  # fmt: skip
     simulated.add_argument("--emg-kind", choices=["envelope", "raw"], help="(envelope)")
     simulated.add_argument(
         "--duration-s", type=float, metavar="S",
@@ -85,7 +89,13 @@ def open_sources(settings: GatewaySettings) -> dict[str, SensorSource]:
     sources: dict[str, SensorSource] = {}
     try:
         for index, device in enumerate(settings.devices):
-            if settings.source == "simulated":
+            if settings.source == "simulated" and settings.follow_cues:
+                sources[device] = CueFollowingSource(
+                    settings.seed + index,
+                    emg_kind=settings.emg_kind,
+                    duration_s=settings.duration_s,
+                )
+            elif settings.source == "simulated":
                 sources[device] = SimulatedSource(
                     settings.seed + index,
                     script=settings.script,

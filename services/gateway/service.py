@@ -16,6 +16,7 @@ import zenoh
 from orthosis import keys
 from orthosis.keys import Modality
 from orthosis.messages import (
+    Cue,
     EmgSample,
     Event,
     JointAngleSample,
@@ -40,6 +41,7 @@ from orthosis_services.bus import (
 )
 from orthosis_services.gateway.pacing import AsapPacer, LockstepGate, RealtimePacer, completed_tick
 from orthosis_services.gateway.settings import GatewaySettings
+from orthosis_services.gateway.simulated_source import CueFollowingSource
 from orthosis_services.gateway.sources import (
     EmgReading,
     Reading,
@@ -122,6 +124,14 @@ class DeviceStreamer:
         self._labels = TypedPublisher(session, keys.label(device), LabelSample, stream)
         self._inbox: Inbox | None = None
         self._gate: LockstepGate | None = None
+        self._cue_inbox: Inbox | None = None
+        if isinstance(source, CueFollowingSource):
+            # Cues are rare and must reach the subject: handled in this device's thread.
+            self._cue_inbox = Inbox(session, self.reporter, sequence=_AnySeq())
+            follow = source.follow_cue
+            self._cue_inbox.subscribe(
+                keys.cue(device), Cue, lambda received: follow(received.message)
+            )
         if settings.pacing == "lockstep" and not source.live:
             self._inbox = Inbox(session, self.reporter, sequence=_AnySeq())
             self._gate = LockstepGate(self._inbox.dispatch, settings.lockstep_timeout_s)
@@ -140,6 +150,8 @@ class DeviceStreamer:
     def close(self) -> None:
         if self._inbox is not None:
             self._inbox.close()
+        if self._cue_inbox is not None:
+            self._cue_inbox.close()
         self._emg.close()
         self._labels.close()
         for publisher in self._scalars.values():
@@ -166,6 +178,8 @@ class DeviceStreamer:
             self._publish(reading)
             last_time_ns = reading.sensor_time_ns
             if isinstance(reading, EmgReading):
+                if self._cue_inbox is not None:
+                    self._cue_inbox.dispatch(0.0)
                 self.reporter.flush()
                 if self._gate is not None and self._gate.needs_wait(reading.sensor_time_ns):
                     outcome = self._lockstep(completed_tick(reading.sensor_time_ns), stop)

@@ -28,6 +28,9 @@ class GatewaySettings(BaseSettings):
     source: SourceKind = "simulated"
     seed: int = Field(0, ge=0, description="simulated: device i is subject seed + i")
     script: Literal["free", "abbreviated"] = "free"
+    follow_cues: bool = Field(
+        False, description="simulated, free script: follow the calibration cues on the bus"
+    )
     emg_kind: Literal["envelope", "raw"] = "envelope"
     duration_s: float | None = Field(
         None, gt=0.0, description="simulated: stop after this much sensor time"
@@ -68,6 +71,8 @@ class GatewaySettings(BaseSettings):
             raise ValueError(f"source serial needs one --port per device ({n})")
         if self.source == "serial" and self.pacing == "lockstep":
             raise ValueError("pacing lockstep cannot hold back a live serial device")
+        if self.follow_cues and (self.source != "simulated" or self.script != "free"):
+            raise ValueError("--follow-cues is only for source simulated with script free")
         if self.source != "csv" and self.recordings:
             raise ValueError("--recording is only for source csv")
         if self.source != "serial" and self.ports:

@@ -1,16 +1,22 @@
 """The simulated subject (``orthosis.simulation``) as a sensor source, streamed block by
-block so that a free session can run for ever with constant memory."""
+block so that a free session can run for ever with constant memory; or following the
+calibration cues on the bus, so that a calibration runs end to end against it."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
+from collections import deque
 from collections.abc import Iterator
 
 import numpy as np
 
+from orthosis.algorithm_config import TICK_PERIOD_NS
 from orthosis.features import EmgKind
 from orthosis.intents import Intent
 from orthosis.keys import Modality
+from orthosis.messages import Cue
+from orthosis.protocols import CUES, NS_PER_S, Condition, ProtocolStep, free_steps
 from orthosis.simulation import Script, SimulatedStreams, SimulatedSubject
 from orthosis_services.gateway.sources import (
     EmgReading,
@@ -78,6 +84,111 @@ class SimulatedSource:
                 ticks = min(ticks, self._remaining_ticks)
                 self._remaining_ticks -= ticks
             yield from readings_of(self._generator.next_block(ticks / 100))
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+CUE_BLOCK_S = 0.05  # a cue is taken up within 50 ms of sensor time
+CUE_LAPSE_NS = 2 * NS_PER_S  # silence after a step's end that ends a calibration
+_FREE_AFTER_CUES = 0xC0E  # stream key of the free practice resumed after a calibration
+
+
+class CueFollowingSource:
+    """Subject ``seed`` practising freely until calibration cues arrive (``follow_cue``,
+    from the gateway's subscription to ``keys.cue``); then the subject performs each cue
+    from its sensor time (or the next block, if that has passed) until the next one, and
+    the simulated motor moves as the cue's protocol step says. After the final cue, or
+    ``CUE_LAPSE_NS`` past a step's end without another, it relaxes for one step and returns
+    to free practice. Labels are the runner's to publish, so this source yields none."""
+
+    live = False
+
+    def __init__(
+        self, seed: int, *, emg_kind: EmgKind = "envelope", duration_s: float | None = None
+    ) -> None:
+        self._generator = SimulatedSubject(seed).generator(script="free", emg_kind=emg_kind)
+        self._free: Iterator[ProtocolStep] | None = None
+        self._free_rng = np.random.default_rng([seed, _FREE_AFTER_CUES])
+        self._free_until_ns = 0
+        self._cues: deque[Cue] = deque()
+        self._lock = threading.Lock()
+        self._calibration_ends_ns: int | None = None  # while following a calibration
+        self._remaining_ticks = None if duration_s is None else round(duration_s * 100)
+        self.cues_followed = 0
+        self.description = f"simulated subject {seed} (following cues, EMG {emg_kind})"
+
+    def follow_cue(self, cue: Cue) -> None:
+        """Take ``cue`` up at the next block; safe from any thread."""
+        with self._lock:
+            self._cues.append(cue)
+
+    def readings(self, stop: threading.Event, report: SourceReport) -> Iterator[Reading]:
+        block_ticks = round(CUE_BLOCK_S * 100)
+        while not stop.is_set():
+            ticks = block_ticks
+            if self._remaining_ticks is not None:
+                if self._remaining_ticks <= 0:
+                    return
+                ticks = min(ticks, self._remaining_ticks)
+                self._remaining_ticks -= ticks
+            self._take_up_cues(report)
+            block = self._generator.next_block(ticks / 100)
+            yield from (r for r in readings_of(block) if not isinstance(r, LabelReading))
+
+    def _take_up_cues(self, report: SourceReport) -> None:
+        now_ns = self._generator.time_ns
+        with self._lock:
+            cues = list(self._cues)
+            self._cues.clear()
+        for cue in cues:
+            start_ns = max(-(-cue.sensor_time_ns // TICK_PERIOD_NS) * TICK_PERIOD_NS, now_ns)
+            if cue.final:
+                self._relax_then_practise(start_ns, cue.text)
+                report.notice("calibration_cues_ended", f"{cue.calibration_id}: {cue.text}")
+                continue
+            delay = cue.motor_delay_ns
+            if delay is not None:  # keep the command inside the step, on the grid
+                delay = min(delay // TICK_PERIOD_NS * TICK_PERIOD_NS, cue.duration_ns - 1)
+                delay = max(delay // TICK_PERIOD_NS * TICK_PERIOD_NS, 0)
+            duration = max(cue.duration_ns // TICK_PERIOD_NS, 1) * TICK_PERIOD_NS
+            self._generator.follow(
+                ProtocolStep(
+                    start_ns=start_ns,
+                    duration_ns=duration,
+                    condition=Condition(cue.condition),
+                    cue=cue.text,
+                    instruction=cue.instruction,
+                    label=cue.label,
+                    motor_command=cue.motor_command if delay is not None else None,
+                    motor_delay_ns=delay if cue.motor_command is not None else None,
+                )
+            )
+            self.cues_followed += 1
+            self._calibration_ends_ns = start_ns + duration + CUE_LAPSE_NS
+        if self._calibration_ends_ns is not None:
+            if now_ns >= self._calibration_ends_ns:
+                self._relax_then_practise(now_ns, CUES[Intent.RELAX])
+                report.notice("calibration_cues_lapsed", "no cue for too long: free practice")
+            return
+        if self._free is not None and now_ns >= self._free_until_ns:
+            step = next(self._free)
+            self._generator.follow(dataclasses.replace(step, start_ns=now_ns))
+            self._free_until_ns = now_ns + step.duration_ns
+
+    def _relax_then_practise(self, start_ns: int, text: str) -> None:
+        """Relax for three seconds, the motor left where the calibration left it (the
+        bridge holds it), then free practice."""
+        self._calibration_ends_ns = None
+        hold_ns = 3 * NS_PER_S
+        self._generator.follow(
+            ProtocolStep(
+                start_ns, hold_ns, Condition.ARM_OFF_TABLE_MOTOR_ON, text, Intent.RELAX,
+                Intent.RELAX,
+            )
+        )  # fmt: skip
+        self._free = free_steps(self._free_rng)
+        self._free_until_ns = start_ns + hold_ns
 
     def close(self) -> None:
         """Nothing to release."""

@@ -32,6 +32,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--watchdog-timeout-ms", type=float, metavar="MS",
         help="hold the motor when no fresh intent for this long, wall or sensor time (100)",
     )  # fmt: skip
+    parser.add_argument(
+        "--calibration-lapse-s", type=float, metavar="S",
+        help="end a calibration whose motor commands stopped for this long, holding (2)",
+    )  # fmt: skip
     parser.add_argument("--state-rate-hz", type=float, metavar="HZ", help="motor state rate (100)")
     parser.add_argument(
         "--event-interval-s", type=float, metavar="S",

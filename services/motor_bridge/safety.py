@@ -14,7 +14,14 @@ What moves the motor, highest precedence first:
    ``watchdog_timeout_s`` of wall time, or when the feature stream's sensor time ran more than
    that ahead of the last intent (intents stopped, by sensor time, at any replay speed). Also
    held from start until the first fresh intent. The next fresh intent releases the hold.
-5. **Classifier** — the paper's rule ``next_motor_command(intent, previous)``.
+5. **Calibration** — while a calibration runs, the protocol's motor command
+   (``CalibrationMotorCommand`` on ``keys.calibration_motor``) instead of the classifier's.
+   The runner repeats it faster than ``watchdog_timeout_s``: when it falls silent for longer,
+   the motor is held (the watchdog); silent for ``calibration_lapse_s``, the calibration
+   lapses. When it ends (``active=False``) or lapses, the motor is held until the next fresh
+   intent, and the classifier resumes from the calibration's last command. Intents are
+   checked and counted as ever meanwhile, but do not move the motor.
+6. **Classifier** — the paper's rule ``next_motor_command(intent, previous)``.
 
 An intent is *fresh* unless it is rejected, which it is (and it never moves the motor) when
 its model version is not accepted, when it waited longer than the timeout between arrival and
@@ -54,10 +61,10 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from orthosis.intents import INITIAL_MOTOR_COMMAND, MotorCommand, next_motor_command
-from orthosis.messages import IntentMessage, Override
+from orthosis.messages import CalibrationMotorCommand, IntentMessage, Override
 from orthosis_services.motor_bridge.motor_driver import MotorReading
 
-Source = Literal["classifier", "override", "watchdog"]
+Source = Literal["classifier", "override", "watchdog", "calibration"]
 Severity = Literal["info", "warning", "error"]
 _OverrideState = Literal["none", "pressed", "released"]
 
@@ -68,10 +75,16 @@ MAX_HELD_INTENTS = 1024
 @dataclass(frozen=True)
 class SafetySettings:
     watchdog_timeout_s: float = 0.1
+    calibration_lapse_s: float = 2.0
 
     def __post_init__(self) -> None:
         if not self.watchdog_timeout_s > 0:
             raise ValueError(f"watchdog_timeout_s must be positive, got {self.watchdog_timeout_s}")
+        if not self.calibration_lapse_s > self.watchdog_timeout_s:
+            raise ValueError(
+                f"calibration_lapse_s {self.calibration_lapse_s} must exceed the watchdog "
+                f"timeout {self.watchdog_timeout_s}"
+            )
 
     @property
     def watchdog_timeout_ns(self) -> int:
@@ -150,6 +163,16 @@ class Outcome:
     held: bool = False
 
 
+@dataclass
+class _Calibration:
+    """A running calibration: its id, the protocol's command, when it last spoke."""
+
+    calibration_id: str
+    command: MotorCommand
+    received_ns: int
+    fresh: bool = True
+
+
 @dataclass(frozen=True)
 class _HeldIntent:
     message: IntentMessage
@@ -180,6 +203,7 @@ class MotorSafety:
         self._last_model_version: int | None = None
         self._latest_feature_time_ns: int | None = None
         self._held: deque[_HeldIntent] = deque()
+        self._calibration: _Calibration | None = None
         self._behaviour = self._effective()
 
     @property
@@ -189,6 +213,10 @@ class MotorSafety:
     @property
     def override_pressed(self) -> bool:
         return self._override == "pressed"
+
+    @property
+    def calibrating(self) -> bool:
+        return self._calibration is not None
 
     @property
     def accepted_model_versions(self) -> frozenset[int]:
@@ -263,10 +291,74 @@ class MotorSafety:
             return self._expire(f"no intent for {lag_ms:.0f} ms of sensor time", "sensor_time")
         return Outcome()
 
+    def calibration(self, message: CalibrationMotorCommand, *, received_ns: int) -> Outcome:
+        """The protocol's motor command of a running calibration, or its end."""
+        current = self._calibration
+        if not message.active:
+            if current is None or current.calibration_id != message.calibration_id:
+                return Outcome()  # the end of a calibration that is not running changes nothing
+            return self._end_calibration(
+                SafetyEvent(
+                    "calibration_ended",
+                    "info",
+                    f"calibration {message.calibration_id} ended: holding until the next "
+                    "fresh intent",
+                )
+            )
+        events: list[SafetyEvent] = []
+        if current is None or current.calibration_id != message.calibration_id:
+            events.append(
+                SafetyEvent(
+                    "calibration_started",
+                    "info",
+                    f"calibration {message.calibration_id}: the protocol drives the motor",
+                    {"calibration_id": message.calibration_id},
+                )
+            )
+        elif not current.fresh:
+            events.append(SafetyEvent("watchdog_release", "info", "calibration command resumed"))
+        self._calibration = _Calibration(message.calibration_id, message.command, received_ns)
+        if self._override == "released":  # as the next fresh intent does outside calibration
+            self._override = "none"
+            events.append(SafetyEvent("override_cleared", "info", "calibration control resumed"))
+        return self._apply(tuple(events))
+
+    def _end_calibration(self, event: SafetyEvent) -> Outcome:
+        assert self._calibration is not None
+        self._classifier_command = self._calibration.command
+        self._calibration = None
+        self._fresh = False  # held until the next fresh intent, as at start
+        return self._apply((event,))
+
+    def _calibration_watchdog(self, now_ns: int) -> Outcome:
+        calibration = self._calibration
+        if calibration is None:
+            return Outcome()
+        silent_ns = now_ns - calibration.received_ns
+        if silent_ns > round(self.settings.calibration_lapse_s * 1e9):
+            return self._end_calibration(
+                SafetyEvent(
+                    "calibration_lapsed",
+                    "warning",
+                    f"no calibration command for {silent_ns / 1e6:.0f} ms: calibration "
+                    f"{calibration.calibration_id} lapsed, holding",
+                )
+            )
+        if calibration.fresh and silent_ns > self.settings.watchdog_timeout_ns:
+            calibration.fresh = False
+            text = f"holding: no calibration command for {silent_ns / 1e6:.0f} ms"
+            return self._apply(
+                (SafetyEvent("watchdog_hold", "warning", text, {"clock": "calibration"}),)
+            )
+        return Outcome()
+
     def tick(self, now_ns: int) -> tuple[Outcome, ...]:
         """Call every loop with the monotonic clock: held intents whose deadline passed, then
-        the wall-time watchdog."""
+        the wall-time watchdog (of the calibration, while one runs)."""
         outcomes = self._release_held(now_ns)
+        calibration = self._calibration_watchdog(now_ns)
+        if calibration != Outcome():
+            outcomes.append(calibration)
         last = self._last_received_ns
         timeout = self.settings.watchdog_timeout_ns
         if self._fresh and last is not None and now_ns - last > timeout:
@@ -404,6 +496,11 @@ class MotorSafety:
             return Behaviour(MotorCommand.RETRACT_TENDON, "override", hold=False)
         if self._override == "released":
             return Behaviour(MotorCommand.EXTEND_TENDON, "override", hold=False)
+        calibration = self._calibration
+        if calibration is not None:
+            if not calibration.fresh:
+                return Behaviour(calibration.command, "watchdog", hold=True)
+            return Behaviour(calibration.command, "calibration", hold=False)
         if not self._fresh:
             return Behaviour(self._classifier_command, "watchdog", hold=True)
         return Behaviour(self._classifier_command, "classifier", hold=False)

@@ -1,7 +1,8 @@
 """The motor bridge: intents in, motor commands out, safety first, one state per device.
 
-Per device it subscribes to ``intent``, ``override``, ``model`` and ``features`` (the sensor
-clock of the sensor-time watchdog), drives a ``MotorDriver`` as ``MotorSafety`` decides, and
+Per device it subscribes to ``intent``, ``override``, ``model``, ``features`` (the sensor
+clock of the sensor-time watchdog) and ``calibration/motor`` (a running calibration),
+drives a ``MotorDriver`` as ``MotorSafety`` decides, and
 publishes a ``MotorCommandMessage`` per processed intent and per safety action, a
 ``MotorState`` at ``state_rate_hz`` and ``Event``s. All of it runs in the thread calling
 ``serve``; devices share nothing but the session. With ``query_model`` it asks the model
@@ -21,6 +22,7 @@ import zenoh
 
 from orthosis import keys
 from orthosis.messages import (
+    CalibrationMotorCommand,
     Event,
     FeatureVector,
     IntentMessage,
@@ -127,6 +129,10 @@ class DeviceBridge:
         """A queryable's reply: what it runs, possibly older than an announcement since."""
         version = received.message.model_version
         self._apply_all(self.safety.model_reported(version, now_ns=self._clock_ns()))
+
+    def on_calibration(self, received: Received[CalibrationMotorCommand]) -> None:
+        """The protocol's motor command while a calibration runs (see ``safety``)."""
+        self._apply(self.safety.calibration(received.message, received_ns=received.received_ns))
 
     def on_features(self, received: Received[FeatureVector]) -> None:
         self._apply(self.safety.features(received.message.sensor_time_ns))
@@ -259,7 +265,10 @@ class MotorBridge:
     ) -> DeviceBridge:
         settings = self._settings
         safety = MotorSafety(
-            SafetySettings(watchdog_timeout_s=settings.watchdog_timeout_ms / 1e3),
+            SafetySettings(
+                watchdog_timeout_s=settings.watchdog_timeout_ms / 1e3,
+                calibration_lapse_s=settings.calibration_lapse_s,
+            ),
             MotionLimits(
                 settings.min_position_counts,
                 settings.max_position_counts,
@@ -279,6 +288,12 @@ class MotorBridge:
         # Override and model first when input queues up: both change what an intent means.
         inbox.subscribe(keys.override(device), Override, bridge.on_override, precedence=urgent)
         inbox.subscribe(keys.model(device), ModelAnnouncement, bridge.on_model, precedence=urgent)
+        inbox.subscribe(
+            keys.calibration_motor(device),
+            CalibrationMotorCommand,
+            bridge.on_calibration,
+            precedence=urgent,
+        )
         inbox.subscribe(keys.intent(device), IntentMessage, bridge.on_intent)
         inbox.subscribe(keys.features(device), FeatureVector, bridge.on_features)
         return inbox.mailbox(

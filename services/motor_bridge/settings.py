@@ -25,6 +25,10 @@ class MotorBridgeSettings(BaseSettings):
         None, ge=0, description="model version accepted from start, before any announcement"
     )
     watchdog_timeout_ms: float = Field(100.0, gt=0.0, le=10_000.0)
+    calibration_lapse_s: float = Field(
+        2.0, gt=0.0, le=60.0,
+        description="a calibration whose commands stop for this long ends (motor held)",
+    )  # fmt: skip
     state_rate_hz: float = Field(100.0, gt=0.0, le=1_000.0)
     event_interval_s: float = Field(
         1.0, gt=0.0, description="at most one rejection event per device, topic and reason"

@@ -10,6 +10,8 @@ from typing import Any
 
 from orthosis.messages import (
     SCHEMA_VERSION,
+    CalibrationMotorCommand,
+    Cue,
     DeviceConfig,
     EmgSample,
     Event,
@@ -48,6 +50,8 @@ TOPIC_SCHEMAS: Mapping[str, type[Message]] = MappingProxyType(
         "motor/state": MotorState,
         "override": Override,
         "events": Event,
+        "calibration/cue": Cue,
+        "calibration/motor": CalibrationMotorCommand,
     }
 )
 

@@ -109,3 +109,14 @@ def device_of(key: str) -> str:
     if len(parts) < 3 or parts[0] != ROOT:
         raise InvalidInputError(f"key {key!r} is not under {ROOT}/<device>/")
     return check_device_id(parts[1])
+
+
+# Calibration (issue 6): the control plane's protocol runner publishes each cue for the
+# subject (the page shows it, a simulated subject follows it) and the protocol's motor
+# commands, which the motor bridge obeys only while a calibration is active.
+def cue(device: str) -> str:
+    return f"{device_root(device)}/calibration/cue"
+
+
+def calibration_motor(device: str) -> str:
+    return f"{device_root(device)}/calibration/motor"

@@ -111,7 +111,7 @@ class OracleStatus(SensorMessage):
 
 class MotorCommandMessage(SensorMessage):
     command: MotorCommand
-    source: Literal["classifier", "override", "watchdog"]
+    source: Literal["classifier", "override", "watchdog", "calibration"]
     model_version: NonNegativeInt | None = None
 
 
@@ -160,6 +160,42 @@ class Event(Message):
     wall_time_ns: NonNegativeInt
     sensor_time_ns: NonNegativeInt | None = None
     details: dict[str, Any] = Field(default_factory=dict)
+
+
+# Calibration (issue 6): cues of a running protocol and the protocol's motor commands.
+class Cue(Message):
+    """One step of a calibration protocol, given to the subject at ``sensor_time_ns`` (the
+    runner's estimate of the device's sensor clock at the cue). ``label`` is Table I's label
+    of the step; with ``motor_command`` the motor moves ``motor_delay_ns`` after the cue.
+    ``final`` marks the end of the calibration (finished or cancelled): relax from then on.
+    """
+
+    calibration_id: Annotated[str, Field(min_length=1, max_length=64)]
+    seq: NonNegativeInt  # per calibration, one per cue
+    protocol: str
+    step: NonNegativeInt  # 0-based index of the step; == steps for the final cue
+    steps: NonNegativeInt
+    condition: Annotated[int, Field(ge=1, le=3)]  # orthosis.protocols.Condition
+    text: str
+    instruction: Intent
+    label: Intent
+    duration_ns: NonNegativeInt
+    motor_command: MotorCommand | None = None
+    motor_delay_ns: NonNegativeInt | None = None
+    sensor_time_ns: NonNegativeInt
+    wall_time_ns: NonNegativeInt
+    final: bool = False
+
+
+class CalibrationMotorCommand(Message):
+    """The protocol's motor command while a calibration runs, repeated faster than the motor
+    bridge's watchdog timeout (its heartbeat); ``active=False`` ends calibration control."""
+
+    calibration_id: Annotated[str, Field(min_length=1, max_length=64)]
+    seq: NonNegativeInt
+    active: bool
+    command: MotorCommand
+    wall_time_ns: NonNegativeInt
 
 
 M = TypeVar("M", bound=Message)

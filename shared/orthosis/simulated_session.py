@@ -197,6 +197,36 @@ class SessionGenerator:
             self._pending.popleft()
         return [p for p in self._pending if p.start < stop]
 
+    def follow(self, step: ProtocolStep) -> None:
+        """Live cue-following: the subject performs ``step`` from its ``start_ns`` (session
+        time, on the 10 ms grid, not before ``time_ns``) until the next ``follow``. The script
+        given at construction is dropped from that time on; what the subject had planned but
+        not yet begun (a reaction, a motor command) is cancelled, as a new cue cancels it."""
+        if step.start_ns % TICK_PERIOD_NS or step.start_ns < self.time_ns - self.start_time_ns:
+            raise ValueError(
+                f"step start {step.start_ns} ns is off the 10 ms grid or before the next "
+                f"block ({self.time_ns - self.start_time_ns} ns)"
+            )
+        start = step.start_ns // STEP_NS
+        self._fill(self._step, start + 1)
+        self._steps, self._exhausted = iter(()), True
+        while self._pending and self._pending[-1].start >= start:
+            self._pending.pop()
+        if self._pending:
+            cut = self._pending[-1]
+            self._pending[-1] = dataclasses.replace(
+                cut,
+                end=start,
+                # -1: never applied (events before the next block are not looked at again).
+                muscle_switch=cut.muscle_switch if cut.muscle_switch < start else -1,
+                motor_switch=(
+                    cut.motor_switch
+                    if cut.motor_switch is not None and cut.motor_switch < start
+                    else None
+                ),
+            )
+        self._pending.append(dataclasses.replace(self._perform(step), end=_FOREVER))
+
     def next_block(self, duration_s: float) -> SimulatedStreams:
         """The next ``duration_s`` seconds (a multiple of 10 ms) of the session."""
         n = duration_steps(duration_s)
