@@ -37,7 +37,8 @@ from orthosis_services.control_plane.settings import ControlPlaneSettings
 from orthosis_services.control_plane.snapshots import Snapshots
 from orthosis_services.control_plane.store import Store
 
-STATIC_DIRECTORY = Path(__file__).parent / "static"
+# resolve(): in the strict editable install the modules are symlinks and static/ is not linked.
+STATIC_DIRECTORY = Path(__file__).resolve().parent / "static"
 API_VERSION = "1"
 
 

@@ -12,7 +12,8 @@ from orthosis_services.bus import add_service_arguments, parse_service_settings,
 from orthosis_services.control_plane.auth import Principal, Role, TokenRegistry, build_registry
 from orthosis_services.control_plane.auth import generate_token as new_token
 from orthosis_services.control_plane.errors import ControlPlaneError
-from orthosis_services.control_plane.service import SERVICE, ControlPlane
+from orthosis_services.control_plane.pipeline_link import SERVICE
+from orthosis_services.control_plane.service import ControlPlane
 from orthosis_services.control_plane.settings import ControlPlaneSettings
 
 logger = logging.getLogger(__name__)

@@ -52,7 +52,7 @@ from orthosis_services.control_plane.stream_hub import StreamHub
 
 logger = logging.getLogger(__name__)
 
-SERVICE = "control-plane"
+SERVICE = "control_plane"
 ACKNOWLEDGING_SERVICE = "inference"
 _JSON = zenoh.Encoding.APPLICATION_JSON
 

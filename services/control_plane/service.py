@@ -9,14 +9,15 @@ import threading
 import uvicorn
 import zenoh
 
+from orthosis_services.bus import Presence
 from orthosis_services.control_plane.app import create_app
 from orthosis_services.control_plane.auth import TokenRegistry
 from orthosis_services.control_plane.errors import ControlPlaneError
+from orthosis_services.control_plane.pipeline_link import SERVICE
 from orthosis_services.control_plane.settings import ControlPlaneSettings
 
 logger = logging.getLogger(__name__)
 
-SERVICE = "control-plane"
 SERVER_POLL_S = 0.2
 
 
@@ -48,13 +49,16 @@ class ControlPlane:
         # Not the main thread: uvicorn leaves signal handling to run_service.
         thread = threading.Thread(target=server.run, name="control-plane http", daemon=True)
         thread.start()
-        announced = False
+        presence: Presence | None = None
         while not stop.wait(SERVER_POLL_S):
             if not thread.is_alive():
                 break
-            if server.started and not announced:
-                announced = True
+            if server.started and presence is None:
+                # Ready means "answers HTTP": the launcher waits for these tokens.
+                presence = Presence(self._session, SERVICE, settings.devices)
                 logger.info("%s listening on http://%s:%d", SERVICE, settings.host, settings.port)
+        if presence is not None:
+            presence.close()
         server.should_exit = True
         thread.join(10.0)
         if not server.started:
