@@ -4,7 +4,9 @@ re-query, and the queryable that answers ``keys.model(device)`` with the current
 
 Inference and oracle both hold the model of each device they serve. A model they may switch to
 must belong to the same lineage as the one they run (same method, features, standardisation
-and subsets): an oracle update changes only the learners' statistics.
+and subsets): an oracle update changes only the learners' statistics. The one exception is a
+recalibration (``is_recalibration``): a model trained afresh for the same method and features,
+with its own training record, which they switch to between ticks with fresh state.
 """
 
 from __future__ import annotations
@@ -73,6 +75,18 @@ def incompatibility(running: Model, candidate: Model) -> str | None:
             f"{running.ensemble.subsets}"
         )
     return None
+
+
+def is_recalibration(running: Model, candidate: Model) -> bool:
+    """Whether ``candidate`` was trained afresh (a calibration) for the method and features of
+    ``running``: its training record differs, so its standardisation and ensemble start a new
+    lineage. An oracle update or a snapshot of the same lineage keeps the training record."""
+    mine, theirs = running.document, candidate.document
+    return (
+        theirs.method == mine.method
+        and theirs.feature_names == mine.feature_names
+        and theirs.training != mine.training
+    )
 
 
 def fetch_announcements(
@@ -250,7 +264,8 @@ def newest_announced_model(
     attempts: int,
 ) -> tuple[Model, ModelAnnouncement] | None:
     """The newest model the other services of ``device`` announce that is newer than and
-    compatible with ``running`` (a restarted service resumes from it), or None. Replies that
+    compatible with ``running`` or a recalibration of it (a restarted service resumes from
+    it), or None. Replies that
     are invalid or of another lineage are logged and passed over."""
     best: tuple[Model, ModelAnnouncement] | None = None
     for announcement in fetch_announcements(session, device, stop=stop, attempts=attempts):
@@ -263,7 +278,7 @@ def newest_announced_model(
             logger.warning("%s: ignoring an announced model: %s", device, error)
             continue
         reason = incompatibility(running, model)
-        if reason is not None:
+        if reason is not None and not is_recalibration(running, model):
             logger.warning("%s: ignoring announced model %d: %s", device, model.version, reason)
             continue
         best = (model, announcement)

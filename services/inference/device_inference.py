@@ -33,6 +33,7 @@ from orthosis_services.bus.model_source import (
     ModelQueryable,
     announcement_of,
     incompatibility,
+    is_recalibration,
     model_of,
 )
 from orthosis_services.inference.oracle_barrier import OracleBarrier, Verdict
@@ -127,20 +128,34 @@ class DeviceInference:
         except InvalidInputError as error:
             raise InputRejectedError("invalid_model", str(error)) from None
         reason = incompatibility(self.model, model)
-        if reason is not None:
+        recalibrated = reason is not None and is_recalibration(self.model, model)
+        if reason is not None and not recalibrated:
             raise InputRejectedError(
                 "incompatible_model", f"model version {model.version}: {reason}"
             )
-        self.adopt(model, announcement)
+        self.switch_to(model, announcement)
         self.event(
             "model_adopted",
             "info",
             f"model version {model.version} in force from the next tick "
-            f"({model.document.oracle_updates} oracle update(s))",
+            f"({model.document.oracle_updates} oracle update(s))"
+            + ("; a recalibration: filters start afresh" if recalibrated else ""),
             model_version=model.version,
             oracle_updates=model.document.oracle_updates,
             tick=announcement.tick,
+            recalibration=recalibrated,
         )
+
+    def switch_to(self, model: Model, announcement: ModelAnnouncement) -> None:
+        """Adopt a newer model of the same lineage, or restart with a recalibration: a new
+        ensemble on a new standardisation shares no filter history with the old one."""
+        if incompatibility(self.model, model) is None:
+            self.adopt(model, announcement)
+            return
+        self.model = model
+        self.algorithm = effective_algorithm(model, self.config)
+        self.state = InferenceState(model.ensemble, self.algorithm)
+        self._queryable.update(announcement)
 
     def adopt(self, model: Model, announcement: ModelAnnouncement) -> None:
         """Switch to a newer, compatible ``model`` between ticks (checked by the caller)."""

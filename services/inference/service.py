@@ -112,7 +112,7 @@ class InferenceService:
         )
         source = "the model file"
         if newest is not None:
-            inference.adopt(*newest)
+            inference.switch_to(*newest)
             source = "the keys.model queryable"
         model = inference.model
         inference.event(

@@ -24,6 +24,7 @@ from orthosis_services.bus.model_source import (
     ModelQueryable,
     announcement_of,
     incompatibility,
+    is_recalibration,
     model_of,
 )
 
@@ -117,18 +118,31 @@ class DeviceOracle:
         except InvalidInputError as error:
             raise InputRejectedError("invalid_model", str(error)) from None
         reason = incompatibility(self.model, model)
-        if reason is not None:
+        recalibrated = reason is not None and is_recalibration(self.model, model)
+        if reason is not None and not recalibrated:
             raise InputRejectedError(
                 "incompatible_model", f"model version {model.version}: {reason}"
             )
-        self.adopt(model, announcement)
+        self.switch_to(model, announcement)
         self.event(
             "model_adopted",
             "info",
-            f"following model version {model.version} announced on {keys.model(self.device)}",
+            f"following model version {model.version} announced on {keys.model(self.device)}"
+            + ("; a recalibration: the pool starts afresh" if recalibrated else ""),
             model_version=model.version,
             oracle_updates=model.document.oracle_updates,
+            recalibration=recalibrated,
         )
+
+    def switch_to(self, model: Model, announcement: ModelAnnouncement) -> None:
+        """Adopt a newer model of the same lineage, or restart with a recalibration: samples
+        pooled on the old standardisation mean nothing to the new ensemble."""
+        if incompatibility(self.model, model) is None:
+            self.adopt(model, announcement)
+            return
+        self.model = model
+        self.state = OracleState(model.ensemble.size, oracle_updates=model.document.oracle_updates)
+        self._queryable.update(announcement)
 
     def adopt(self, model: Model, announcement: ModelAnnouncement) -> None:
         """Continue from a newer, compatible ``model``; the buffers stay (same lineage, same

@@ -94,7 +94,7 @@ class OracleService:
             attempts=self._settings.model_query_attempts,
         )
         if newest is not None:
-            oracle.adopt(*newest)
+            oracle.switch_to(*newest)
         model = oracle.model
         source = "queryable" if newest is not None else "file"
         oracle.event(

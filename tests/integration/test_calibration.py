@@ -1,0 +1,185 @@
+"""Calibration end to end over the real services: the control plane runs the practice
+protocol against the simulated subject that follows its cues, the motor bridge moves the
+motor as the protocol says, the trained model is stored as a snapshot and adopted by
+inference; cancel holds the motor and deploys nothing; bad requests get clear 4xx."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from orthosis import keys
+from orthosis.intents import Intent, MotorCommand
+from orthosis.messages import Cue, Event, IntentMessage, LabelSample, MotorCommandMessage
+from orthosis_services.control_plane.calibration import practice_protocol
+from tests.integration.conftest import Collector, StartService
+from tests.integration.control_plane_harness import (
+    DEVICE,
+    MONITOR_TOKEN,
+    ControlPlaneProcess,
+    StartControlPlane,
+    model_path,
+    start_control_plane,
+    start_pipeline,
+)
+
+__all__ = ["model_path", "start_control_plane"]  # fixtures used by the tests below
+
+Collect = Callable[[str, type[Any]], Collector[Any]]
+CALIBRATION = f"/api/devices/{DEVICE}/calibration"
+# The practice protocol takes ~12 s of wall time; training and deployment on two shared cores.
+DONE_TIMEOUT_S = 120.0
+
+
+def start_cue_following_pipeline(start_service: StartService, model: Path) -> None:
+    start_pipeline(start_service, model, with_gateway=False)
+    start_service(
+        "gateway", "gateway", [DEVICE], "--device", DEVICE, "--source", "simulated",
+        "--follow-cues", "--pacing", "realtime",
+    )  # fmt: skip
+
+
+def wait_calibration(
+    client: httpx.Client, done: Callable[[dict[str, Any]], bool], timeout_s: float
+) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        answer = client.get(CALIBRATION)
+        assert answer.status_code == 200, answer.text
+        status: dict[str, Any] = answer.json()
+        if done(status):
+            return status
+        assert status["state"] not in ("failed", "cancelled"), f"calibration ended: {status!r}"
+        assert time.monotonic() < deadline, f"calibration still {status}"
+        time.sleep(0.2)  # polling the HTTP API with a deadline, not synchronisation
+
+
+def cue_of_step(index: int) -> Callable[[Cue], bool]:
+    return lambda cue: cue.step == index
+
+
+def label_of_step(index: int) -> Callable[[LabelSample], bool]:
+    return lambda label: label.seq == index
+
+
+def wait_for_gateway(control_plane: ControlPlaneProcess) -> None:
+    deadline = time.monotonic() + 30.0
+    with control_plane.client() as client:
+        while True:
+            answer = client.get(f"/api/devices/{DEVICE}")
+            present = set(answer.json()["services"]) if answer.status_code == 200 else set()
+            if {"gateway", "motor_bridge", "inference"} <= present:
+                return
+            assert time.monotonic() < deadline, f"device never seen: {answer.text}"
+            time.sleep(0.1)  # polling the HTTP API with a deadline, not synchronisation
+
+
+def test_calibration_trains_deploys_and_inference_adopts_the_model(
+    start_service: StartService,
+    start_control_plane: StartControlPlane,
+    model_path: Path,
+    collect: Collect,
+) -> None:
+    cues = collect(keys.cue(DEVICE), Cue)
+    labels = collect(keys.label(DEVICE), LabelSample)
+    commands = collect(keys.motor_command(DEVICE), MotorCommandMessage)
+    events = collect(keys.events(DEVICE), Event)
+    intents = collect(keys.intent(DEVICE), IntentMessage)
+    start_cue_following_pipeline(start_service, model_path)
+    control_plane = start_control_plane()
+    wait_for_gateway(control_plane)
+    protocol = practice_protocol()
+    with control_plane.client() as client:
+        assert client.get(CALIBRATION).json()["state"] == "idle"
+        started = client.post(CALIBRATION, json={"protocol": "practice"})
+        assert started.status_code == 202, started.text
+        assert started.json()["state"] == "running"
+        assert started.json()["steps"] == len(protocol.steps)
+        calibration_id = started.json()["calibration_id"]
+        # The subject sees every cue, in order, with Table I's labels on the label topic.
+        for index, step in enumerate(protocol.steps):
+            cue = cues.expect(cue_of_step(index), what=f"cue {index}", timeout_s=30)
+            assert (cue.text, cue.instruction) == (step.cue, step.instruction)
+            assert cue.label == step.label
+            assert cue.calibration_id == calibration_id
+            label = labels.expect(label_of_step(index), what=f"label {index}")
+            assert label.intent == step.label
+            assert label.sensor_time_ns == cue.sensor_time_ns
+        final = cues.expect(lambda c: c.final, what="the final cue", timeout_s=30)
+        assert final.instruction == Intent.RELAX
+        done = wait_calibration(client, lambda s: s["state"] == "done", DONE_TIMEOUT_S)
+        assert done["progress"] == 1.0
+        assert done["error"] is None
+        version = done["model_version"]
+        snapshot = client.get(f"/api/snapshots/{done['snapshot_id']}")
+        assert snapshot.status_code == 200, snapshot.text
+        assert snapshot.json()["model"]["method"] == "dssm-partial"
+        ticks = snapshot.json()["model"]["training"]["ticks"]
+        assert 0.9 * protocol.duration_s * 100 < ticks <= protocol.duration_s * 100
+        audit = client.get("/api/audit", params={"device": DEVICE}).json()
+        actions = [entry["action"] for entry in audit]
+        assert "calibration_started" in actions
+        assert "calibration_deployed" in actions
+    # The motor moved as the protocol says: retract for open, extend for close.
+    driven = [c.command for c in commands.drain() if c.source == "calibration"]
+    assert MotorCommand.RETRACT_TENDON in driven
+    assert driven[-1] == MotorCommand.EXTEND_TENDON
+    events.expect(
+        lambda e: e.service == "motor_bridge" and e.kind == "calibration_ended",
+        what="the bridge ending calibration control",
+    )
+    # Inference runs the deployed model.
+    intents.expect(lambda m: m.model_version >= version, what=f"intents of model {version}",
+                   timeout_s=30)  # fmt: skip
+
+
+def test_cancel_holds_the_motor_and_deploys_nothing_and_bad_requests_are_4xx(
+    start_service: StartService,
+    start_control_plane: StartControlPlane,
+    model_path: Path,
+    collect: Collect,
+) -> None:
+    cues = collect(keys.cue(DEVICE), Cue)
+    events = collect(keys.events(DEVICE), Event)
+    start_cue_following_pipeline(start_service, model_path)
+    control_plane = start_control_plane()
+    wait_for_gateway(control_plane)
+    with control_plane.client() as client, control_plane.client(None) as anonymous:
+        unknown = client.post("/api/devices/nobody/calibration", json={"protocol": "practice"})
+        assert unknown.status_code == 404
+        assert "nobody" in unknown.json()["detail"]
+        bad = client.post(CALIBRATION, json={"protocol": "complete-ish"})
+        assert bad.status_code == 422
+        assert "protocol" in str(bad.json()["detail"])
+        assert client.delete(CALIBRATION).status_code == 409  # nothing runs
+        assert anonymous.post(CALIBRATION, json={}).status_code == 401
+        with control_plane.client(MONITOR_TOKEN) as monitor:
+            assert monitor.post(CALIBRATION, json={}).status_code == 403
+            assert monitor.get(CALIBRATION).status_code == 200
+        before = client.get(f"/api/devices/{DEVICE}/snapshots").json()
+
+        started = client.post(CALIBRATION, json={"protocol": "practice"})
+        assert started.status_code == 202, started.text
+        again = client.post(CALIBRATION, json={"protocol": "practice"})
+        assert again.status_code == 409
+        assert "already running" in again.json()["detail"]
+        cues.expect(lambda c: c.step == 1, what="the second cue", timeout_s=30)
+        cancelled = client.delete(CALIBRATION)
+        assert cancelled.status_code == 200, cancelled.text
+        assert cancelled.json()["state"] == "cancelled"
+        cues.expect(lambda c: c.final, what="the final cue")
+        events.expect(
+            lambda e: e.service == "motor_bridge" and e.kind == "calibration_ended",
+            what="the bridge holding the motor",
+        )
+        status = client.get(CALIBRATION).json()
+        assert status["state"] == "cancelled"
+        assert status["snapshot_id"] is None
+        assert client.get(f"/api/devices/{DEVICE}/snapshots").json() == before
+        actions = [e["action"] for e in client.get("/api/audit", params={"device": DEVICE}).json()]
+        assert "calibration_cancelled" in actions
+        assert "calibration_deployed" not in actions
