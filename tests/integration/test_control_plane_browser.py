@@ -1,0 +1,179 @@
+"""The control plane's page in a real browser (headless Chromium through Selenium) against
+the real services: moving a threshold slider makes inference apply the new config (its
+``config_applied`` event on the bus) and the page show the applied version; the calibration
+flow shows the protocol's cues in large print and cancels. Screenshots go to
+``tests/artefacts/`` (git-ignored), or ``$ORTHOSIS_TEST_ARTEFACTS``."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from orthosis import keys
+from orthosis.messages import Event
+from orthosis_services.control_plane.calibration import practice_protocol
+from tests.integration.conftest import Collector, StartService
+from tests.integration.control_plane_harness import (
+    DEVICE,
+    THERAPIST_TOKEN,
+    StartControlPlane,
+    model_path,
+    start_control_plane,
+    start_pipeline,
+)
+from tests.integration.test_calibration import wait_for_gateway
+
+__all__ = ["model_path", "start_control_plane"]  # fixtures used by the tests below
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMEDRIVER = Path("/usr/bin/chromedriver")
+PAGE_TIMEOUT_S = 60.0
+Collect = Callable[[str, type[Any]], Collector[Any]]
+
+if not (CHROMIUM.exists() and CHROMEDRIVER.exists()):
+    pytest.skip(
+        f"{CHROMIUM} or {CHROMEDRIVER} is not installed "
+        "(apt-get install chromium chromium-driver; .ci/run does)",
+        allow_module_level=True,
+    )
+
+from selenium import webdriver  # noqa: E402 (only once the browser is known to exist)
+from selenium.webdriver.chrome.service import Service  # noqa: E402
+from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
+from selenium.webdriver.common.by import By  # noqa: E402
+from selenium.webdriver.remote.webdriver import WebDriver  # noqa: E402
+from selenium.webdriver.remote.webelement import WebElement  # noqa: E402
+from selenium.webdriver.support.wait import WebDriverWait  # noqa: E402
+
+
+def artefacts_directory() -> Path:
+    directory = Path(
+        os.environ.get("ORTHOSIS_TEST_ARTEFACTS", Path(__file__).parents[1] / "artefacts")
+    )
+    directory.mkdir(parents=True, exist_ok=True)
+    return directory
+
+
+@pytest.fixture
+def browser() -> Iterator[WebDriver]:
+    """Headless Chromium from the Debian packages; Selenium Manager never downloads."""
+    with tempfile.TemporaryDirectory(prefix="orthosis-chromium-") as profile:
+        options = webdriver.ChromeOptions()
+        options.binary_location = str(CHROMIUM)
+        for argument in (
+            "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
+            "--no-first-run", "--disable-background-networking",
+            "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage",
+            "--window-size=1280,1400", f"--user-data-dir={profile}",
+        ):  # fmt: skip
+            options.add_argument(argument)
+        driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
+        try:
+            yield driver
+        finally:
+            driver.quit()
+
+
+def by_testid(driver: WebDriver, testid: str) -> WebElement:
+    return driver.find_element(By.CSS_SELECTOR, f'[data-testid="{testid}"]')
+
+
+def wait_text(driver: WebDriver, testid: str, accept: Callable[[str], bool], what: str) -> str:
+    """Wait until the element's text satisfies ``accept``; the text."""
+
+    def check(d: WebDriver) -> str | bool:
+        text = by_testid(d, testid).text
+        return text if accept(text) else False
+
+    try:
+        result = str(WebDriverWait(driver, PAGE_TIMEOUT_S, poll_frequency=0.1).until(check))
+    except Exception as error:
+        shown = by_testid(driver, "error").text
+        raise AssertionError(
+            f"page never showed {what}: {testid} is {by_testid(driver, testid).text!r}; "
+            f"error box {shown!r}"
+        ) from error
+    return result
+
+
+def test_slider_change_reaches_inference_and_the_page_shows_the_applied_version(
+    start_service: StartService,
+    start_control_plane: StartControlPlane,
+    model_path: Path,
+    collect: Collect,
+    browser: WebDriver,
+) -> None:
+    events = collect(keys.events(DEVICE), Event)
+    start_pipeline(start_service, model_path, with_gateway=False)
+    start_service(
+        "gateway", "gateway", [DEVICE], "--device", DEVICE, "--source", "simulated",
+        "--follow-cues", "--pacing", "realtime",
+    )  # fmt: skip
+    control_plane = start_control_plane()
+    wait_for_gateway(control_plane)
+    browser.get(f"{control_plane.base_url}/#token={THERAPIST_TOKEN}")
+    assert "token" not in browser.current_url  # taken out of the address bar
+    wait_text(browser, "config-version", lambda text: text == "0", "config version 0")
+    wait_text(browser, "stream-state", lambda text: text == "live", "the live stream")
+    wait_text(browser, "intent", lambda text: text in ("relax", "open", "close"), "an intent")
+
+    slider = by_testid(browser, "threshold-open")
+    before = float(slider.get_attribute("value") or "nan")
+    # A real drag: press on the thumb's track near its right end and release.
+    width = slider.size["width"]
+    ActionChains(browser).move_to_element_with_offset(slider, 0, 0).click_and_hold().move_by_offset(
+        width // 3, 0
+    ).release().perform()
+    chosen = float(slider.get_attribute("value") or "nan")
+    assert chosen > before, f"the drag did not move the slider ({before} -> {chosen})"
+
+    applied = events.expect(
+        lambda e: (
+            e.service == "inference"
+            and e.kind == "config_applied"
+            and abs(e.details["thresholds"]["open"] - chosen) < 1e-9
+        ),
+        what=f"inference applying open threshold {chosen}",
+        timeout_s=PAGE_TIMEOUT_S,
+    )
+    version = str(applied.details["config_version"])
+    wait_text(browser, "applied-version", lambda text: text == version, f"applied {version}")
+    assert by_testid(browser, "threshold-open-value").text == f"{chosen:.2f}"
+    assert by_testid(browser, "error").is_displayed() is False
+    shot = artefacts_directory() / "control-plane-thresholds.png"
+    assert browser.save_screenshot(str(shot))
+    print(f"screenshot: {shot}")
+
+    # The calibration flow: the subject's cues in large print, then cancel.
+    protocol = practice_protocol()
+    browser.find_element(By.CSS_SELECTOR, '[data-testid="calibration-protocol"]').send_keys(
+        "practice"
+    )
+    by_testid(browser, "calibration-start").click()
+    first = protocol.steps[0].cue
+    wait_text(browser, "calibration-cue", lambda text: text == first, f"the cue {first!r}")
+    cue_size = float(by_testid(browser, "calibration-cue").value_of_css_property("font-size")[:-2])
+    assert cue_size >= 36.0, f"the cue is printed at {cue_size}px"
+    second = protocol.steps[1].cue
+    wait_text(browser, "calibration-cue", lambda text: text == second, f"the cue {second!r}")
+    browser.save_screenshot(str(artefacts_directory() / "control-plane-calibration.png"))
+    by_testid(browser, "calibration-cancel").click()
+    wait_text(browser, "calibration-state", lambda t: t.startswith("cancelled"), "cancelled")
+    events.expect(
+        lambda e: e.service == "motor_bridge" and e.kind == "calibration_ended",
+        what="the bridge holding the motor after the cancel",
+    )
+
+
+def test_a_wrong_token_is_shown_as_401(
+    start_control_plane: StartControlPlane, browser: WebDriver
+) -> None:
+    control_plane = start_control_plane()
+    browser.get(f"{control_plane.base_url}/#token=not-a-known-token-0123456789")
+    text = wait_text(browser, "error", lambda t: "401" in t, "a 401 error")
+    assert "token" in text
