@@ -10,17 +10,18 @@ What moves the motor, highest precedence first:
 3. **Override released** — extend the tendon (the hand can close), as the paper's button does,
    until the next fresh intent; then control returns to the classifier, starting from
    "extend" (so a relax intent keeps the hand where the release put it).
-4. **Watchdog** — hold the motor in place when no fresh intent arrived for
+4. **Calibration** — while a calibration runs, the protocol's motor command
+   (``CalibrationMotorCommand`` on ``keys.calibration_motor``) instead of the classifier's.
+   The runner repeats it faster than ``watchdog_timeout_s``: when it falls silent for longer,
+   the motor is held (the watchdog); silent for ``calibration_lapse_s`` (at least the
+   watchdog timeout), the calibration lapses. When it ends (``active=False``) or lapses,
+   the motor is held until the next fresh intent, and the classifier resumes from the
+   calibration's last command. Intents are checked and counted as ever meanwhile, but
+   do not move the motor, and the intent watchdog below does not apply.
+5. **Watchdog** — hold the motor in place when no fresh intent arrived for
    ``watchdog_timeout_s`` of wall time, or when the feature stream's sensor time ran more than
    that ahead of the last intent (intents stopped, by sensor time, at any replay speed). Also
    held from start until the first fresh intent. The next fresh intent releases the hold.
-5. **Calibration** — while a calibration runs, the protocol's motor command
-   (``CalibrationMotorCommand`` on ``keys.calibration_motor``) instead of the classifier's.
-   The runner repeats it faster than ``watchdog_timeout_s``: when it falls silent for longer,
-   the motor is held (the watchdog); silent for ``calibration_lapse_s``, the calibration
-   lapses. When it ends (``active=False``) or lapses, the motor is held until the next fresh
-   intent, and the classifier resumes from the calibration's last command. Intents are
-   checked and counted as ever meanwhile, but do not move the motor.
 6. **Classifier** — the paper's rule ``next_motor_command(intent, previous)``.
 
 An intent is *fresh* unless it is rejected, which it is (and it never moves the motor) when
@@ -80,15 +81,19 @@ class SafetySettings:
     def __post_init__(self) -> None:
         if not self.watchdog_timeout_s > 0:
             raise ValueError(f"watchdog_timeout_s must be positive, got {self.watchdog_timeout_s}")
-        if not self.calibration_lapse_s > self.watchdog_timeout_s:
+        if not self.calibration_lapse_s > 0:
             raise ValueError(
-                f"calibration_lapse_s {self.calibration_lapse_s} must exceed the watchdog "
-                f"timeout {self.watchdog_timeout_s}"
+                f"calibration_lapse_s must be positive, got {self.calibration_lapse_s}"
             )
 
     @property
     def watchdog_timeout_ns(self) -> int:
         return round(self.watchdog_timeout_s * 1e9)
+
+    @property
+    def calibration_lapse_ns(self) -> int:
+        """Never shorter than the watchdog timeout: a silent calibration is held first."""
+        return round(max(self.calibration_lapse_s, self.watchdog_timeout_s) * 1e9)
 
 
 @dataclass(frozen=True)
@@ -335,7 +340,7 @@ class MotorSafety:
         if calibration is None:
             return Outcome()
         silent_ns = now_ns - calibration.received_ns
-        if silent_ns > round(self.settings.calibration_lapse_s * 1e9):
+        if silent_ns > self.settings.calibration_lapse_ns:
             return self._end_calibration(
                 SafetyEvent(
                     "calibration_lapsed",

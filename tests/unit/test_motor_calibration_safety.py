@@ -116,6 +116,12 @@ def test_a_motion_fault_holds_against_the_calibration(safety: MotorSafety) -> No
     assert safety.behaviour.hold
 
 
-def test_the_lapse_must_exceed_the_watchdog_timeout() -> None:
+def test_the_lapse_is_never_shorter_than_the_watchdog_timeout() -> None:
+    safety = MotorSafety(
+        SafetySettings(watchdog_timeout_s=0.5, calibration_lapse_s=0.1), model_version=1
+    )
+    safety.calibration(command(0, RETRACT), received_ns=0)
+    assert safety.tick(300 * MS) == ()  # neither held nor lapsed within the watchdog timeout
+    assert kinds(safety.tick(600 * MS)) == ["calibration_lapsed"]
     with pytest.raises(ValueError, match="calibration_lapse_s"):
-        SafetySettings(watchdog_timeout_s=0.5, calibration_lapse_s=0.5)
+        SafetySettings(calibration_lapse_s=0.0)
