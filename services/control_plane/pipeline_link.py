@@ -54,6 +54,7 @@ logger = logging.getLogger(__name__)
 
 SERVICE = "control_plane"
 ACKNOWLEDGING_SERVICE = "inference"
+MODEL_SERVERS = frozenset({"inference", "oracle"})
 _JSON = zenoh.Encoding.APPLICATION_JSON
 
 Observation = Event | IntentMessage
@@ -338,4 +339,19 @@ class PipelineLink:
             device = keys.check_device_id(parts[1])
         except InvalidInputError:
             return
-        self.board.presence(device, parts[3], alive=sample.kind == zenoh.SampleKind.PUT)
+        alive = sample.kind == zenoh.SampleKind.PUT
+        self.board.presence(device, parts[3], alive=alive)
+        if alive and parts[3] in MODEL_SERVERS:
+            # The status shows the model version before any intent flows.
+            threading.Thread(
+                target=self._learn_model_version, args=(device,), name=f"model of {device}",
+                daemon=True,
+            ).start()  # fmt: skip
+
+    def _learn_model_version(self, device: str) -> None:
+        try:
+            announcement = self.current_announcement(device)
+        except ModelUnavailableError as error:
+            logger.info("%s", error)
+            return
+        self.board.model(device, announcement.model_version, announcement.oracle_updates)

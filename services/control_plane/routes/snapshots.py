@@ -3,6 +3,8 @@ restore and delete model snapshots."""
 
 from __future__ import annotations
 
+from typing import Annotated
+
 from fastapi import APIRouter, Path
 
 from orthosis_services.control_plane.api_models import (
@@ -23,7 +25,7 @@ from orthosis_services.control_plane.pipeline_link import PipelineLink
 from orthosis_services.control_plane.snapshots import Snapshots, view_of
 from orthosis_services.control_plane.store import Store
 
-SnapshotId = Path(ge=1, le=2**62, description="snapshot id")
+SnapshotId = Annotated[int, Path(ge=1, le=2**62, description="snapshot id")]
 
 
 def snapshots_router(link: PipelineLink, snapshots: Snapshots, store: Store) -> APIRouter:
@@ -52,7 +54,7 @@ def snapshots_router(link: PipelineLink, snapshots: Snapshots, store: Store) -> 
         summary="One snapshot with its model document",
         responses={**READ_ERRORS, **error_responses(404, 409)},
     )
-    def get_snapshot(_who: ReaderDep, snapshot_id: int = SnapshotId) -> SnapshotDetail:
+    def get_snapshot(_who: ReaderDep, snapshot_id: SnapshotId) -> SnapshotDetail:
         row = store.snapshot(snapshot_id)
         model = store.snapshot_model(snapshot_id)
         return SnapshotDetail(**vars(row), model=model.document.model_dump(mode="json"))
@@ -63,7 +65,7 @@ def snapshots_router(link: PipelineLink, snapshots: Snapshots, store: Store) -> 
         responses={**READ_ERRORS, **error_responses(404, 409)},
     )
     def compare_snapshots(
-        _who: ReaderDep, snapshot_id: int = SnapshotId, other_id: int = SnapshotId
+        _who: ReaderDep, snapshot_id: SnapshotId, other_id: SnapshotId
     ) -> SnapshotComparison:
         return snapshots.compare(snapshot_id, other_id)
 
@@ -72,7 +74,7 @@ def snapshots_router(link: PipelineLink, snapshots: Snapshots, store: Store) -> 
         summary="Deploy the snapshot's model; answered with the version inference adopted",
         responses={**WRITE_ERRORS, **error_responses(404, 409, 502, 504)},
     )
-    def restore_snapshot(who: TherapistDep, snapshot_id: int = SnapshotId) -> RestoreResult:
+    def restore_snapshot(who: TherapistDep, snapshot_id: SnapshotId) -> RestoreResult:
         return snapshots.restore(snapshot_id, who)
 
     @router.delete(
@@ -80,7 +82,7 @@ def snapshots_router(link: PipelineLink, snapshots: Snapshots, store: Store) -> 
         summary="Delete a snapshot (audited)",
         responses={**WRITE_ERRORS, **not_found},
     )
-    def delete_snapshot(who: TherapistDep, snapshot_id: int = SnapshotId) -> SnapshotView:
+    def delete_snapshot(who: TherapistDep, snapshot_id: SnapshotId) -> SnapshotView:
         return view_of(snapshots.delete(snapshot_id, who))
 
     return router
