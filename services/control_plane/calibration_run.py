@@ -33,7 +33,7 @@ from orthosis.messages import (
 )
 from orthosis.methods import train
 from orthosis.model_file import Method, Model
-from orthosis.protocols import CUES, ProtocolStep, ScriptedSession
+from orthosis.protocols import ProtocolStep, ScriptedSession
 from orthosis.recording import Recording
 from orthosis_services.bus import (
     Delivery,
@@ -359,7 +359,7 @@ class CalibrationRun:
             step=len(steps) if index is None else index,
             steps=len(steps),
             condition=int(steps[-1].condition if step is None else step.condition),
-            text=text if step is not None or text else CUES[relax],
+            text=text,
             instruction=relax if step is None else step.instruction,
             label=relax if step is None else step.label,
             duration_ns=0 if step is None else step.duration_ns,

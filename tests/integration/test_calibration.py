@@ -132,7 +132,16 @@ def test_calibration_trains_deploys_and_inference_adopts_the_model(
         lambda e: e.service == "motor_bridge" and e.kind == "calibration_ended",
         what="the bridge ending calibration control",
     )
-    # Inference runs the deployed model.
+    # Inference switched to the new lineage with fresh state, and runs the deployed model.
+    adopted = events.expect(
+        lambda e: (
+            e.service == "inference"
+            and e.kind == "model_adopted"
+            and e.details.get("model_version") == version
+        ),
+        what=f"inference adopting model {version}",
+    )
+    assert adopted.details["recalibration"] is True
     intents.expect(lambda m: m.model_version >= version, what=f"intents of model {version}",
                    timeout_s=30)  # fmt: skip
 
