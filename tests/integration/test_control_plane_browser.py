@@ -149,6 +149,21 @@ def test_slider_change_reaches_inference_and_the_page_shows_the_applied_version(
     assert browser.save_screenshot(str(shot))
     print(f"screenshot: {shot}")
 
+    # Snapshots: save the current model from the page, then restore it (confirming).
+    by_testid(browser, "snapshot-name").send_keys("before calibration")
+    by_testid(browser, "snapshot-note").send_keys("from the browser test")
+    by_testid(browser, "snapshot-save").click()
+    saved = wait_text(browser, "snapshot-result", lambda t: t.startswith("saved #"), "saved")
+    snapshot_id = saved.split("#", 1)[1].split(" ", 1)[0]
+    wait_text(browser, "snapshot-list", lambda t: "before calibration" in t, "the list")
+    by_testid(browser, f"snapshot-restore-{snapshot_id}").click()
+    WebDriverWait(browser, PAGE_TIMEOUT_S).until(lambda d: d.switch_to.alert).accept()
+    restored = wait_text(
+        browser, "snapshot-result", lambda t: t.startswith("restored"), "the restore"
+    )
+    assert f"#{snapshot_id}" in restored
+    assert "now in force" in restored
+
     # The calibration flow: the subject's cues in large print, then cancel.
     protocol = practice_protocol()
     browser.find_element(By.CSS_SELECTOR, '[data-testid="calibration-protocol"]').send_keys(

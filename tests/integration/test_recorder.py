@@ -23,6 +23,8 @@ from mcap.summary import Summary
 from orthosis import keys
 from orthosis.intents import Intent, MotorCommand
 from orthosis.messages import (
+    CalibrationMotorCommand,
+    Cue,
     DeviceConfig,
     EmgSample,
     Event,
@@ -113,6 +115,15 @@ def session_of(device: str) -> dict[str, list[Message]]:
         keys.override(d): [
             Override(device=d, seq=s, pressed=s == 0, wall_time_ns=time.time_ns()) for s in (0, 1)
         ],
+        keys.cue(d): [Cue(
+            device=d, calibration_id="c1", seq=0, protocol="practice", step=0, steps=1,
+            condition=3, text="Open your hand", instruction=Intent.OPEN, label=Intent.OPEN,
+            duration_ns=3_000 * MS, sensor_time_ns=100 * MS, wall_time_ns=time.time_ns(),
+        )],
+        keys.calibration_motor(d): [CalibrationMotorCommand(
+            device=d, calibration_id="c1", seq=0, active=True,
+            command=MotorCommand.RETRACT_TENDON, wall_time_ns=time.time_ns(),
+        )],
         keys.events(d): [
             Event(device=d, service="test", kind="note", severity="info", text=f"note {i}",
                   wall_time_ns=time.time_ns(), sensor_time_ns=i * MS if i else None)
