@@ -10,9 +10,11 @@ from pathlib import Path
 
 import zenoh
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException  # what FastAPI raises on an unparsable body
 
 from orthosis_services.control_plane.auth import TokenRegistry, build_registry
 from orthosis_services.control_plane.calibration import CalibrationDeps
@@ -99,8 +101,22 @@ def create_app(
     return app
 
 
+_UNPARSABLE_BODY = "There was an error parsing the body"  # FastAPI's text, e.g. for non-UTF-8
+
+
 def _add_error_handlers(app: FastAPI) -> None:
     """Our errors → clear 4xx/5xx answers (each route declares the ones it can give)."""
+
+    async def unparsable_body(request: Request, error: Exception) -> Response:
+        # A body that is not even text is as invalid as bad JSON: the same declared 422.
+        if isinstance(error, HTTPException) and error.detail == _UNPARSABLE_BODY:
+            invalid = {"type": "json_invalid", "loc": ["body"], "input": None,
+                       "msg": "the body is not UTF-8 JSON"}  # fmt: skip
+            return JSONResponse({"detail": [invalid]}, status_code=422)
+        assert isinstance(error, HTTPException)
+        return await http_exception_handler(request, error)
+
+    app.add_exception_handler(HTTPException, unparsable_body)
     statuses: dict[type[Exception], int] = {
         UnknownDeviceError: 404,
         SnapshotNotFoundError: 404,
