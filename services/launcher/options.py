@@ -29,6 +29,7 @@ class LaunchOptions(BaseModel):
     ready_timeout_s: float = Field(60.0, gt=0.0)
     stop_timeout_s: float = Field(10.0, gt=0.0)
     restart: bool = True
+    control_plane_port: int = Field(8000, ge=1, le=65535)
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
 
     @field_validator("devices")
@@ -72,6 +73,7 @@ class LaunchOptions(BaseModel):
             "ready_timeout_s": args.ready_timeout_s,
             "stop_timeout_s": args.stop_timeout_s,
             "restart": args.restart,
+            "control_plane_port": args.control_plane_port,
             "log_level": args.log_level,
         }
         try:

@@ -21,6 +21,7 @@ SERVICES: tuple[str, ...] = (
     "oracle",
     "motor_bridge",
     "recorder",
+    "control_plane",
 )
 MODEL_USERS = frozenset({"standardiser", "inference", "oracle"})
 
@@ -28,7 +29,11 @@ MODEL_USERS = frozenset({"standardiser", "inference", "oracle"})
 # (the recorder sees it too); it stops first, so the others drain in order. The motor bridge
 # outlives the classifier (its watchdog holds the motor), the recorder outlives everyone.
 _START_WAVE = {"gateway": 1}
-_STOP_PHASE = {"gateway": 0, "standardiser": 1, "inference": 1, "oracle": 1, "motor_bridge": 2}
+# The control plane stops with the source: no change reaches services that are stopping.
+_STOP_PHASE = {
+    "gateway": 0, "control_plane": 0, "standardiser": 1, "inference": 1, "oracle": 1,
+    "motor_bridge": 2,
+}  # fmt: skip
 _LAST_STOP_PHASE = 3
 
 _WILDCARD_HOST = re.compile(r"^(?P<proto>[a-z0-9]+)/(?P<host>0\.0\.0\.0|\[::\])(?P<rest>:.*)$")
@@ -45,6 +50,9 @@ class PlanInputs:
     model_version: int
     recordings_dir: Path
     log_dir: Path
+    control_plane_port: int = 8000
+    control_plane_database: Path | None = None
+    control_plane_tokens: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -89,6 +97,15 @@ def service_arguments(name: str, inputs: PlanInputs) -> list[str]:
         return ["--model-version", str(inputs.model_version)]
     if name == "recorder":
         return ["--directory", str(inputs.recordings_dir)]
+    if name == "control_plane":
+        if inputs.control_plane_database is None or inputs.control_plane_tokens is None:
+            raise ValueError("the control plane needs a database and a tokens file")
+        # Development mode: a local run, never a clinic (docs/control-plane.md).
+        return [
+            "--development", "--port", str(inputs.control_plane_port),
+            "--database", str(inputs.control_plane_database),
+            "--tokens-file", str(inputs.control_plane_tokens),
+        ]  # fmt: skip
     raise ValueError(f"unknown service {name!r}")
 
 

@@ -38,6 +38,7 @@ from orthosis_services.bus import (
     stop_on_signals,
     wait_for_presence,
 )
+from orthosis_services.launcher.control_plane_access import ControlPlaneAccess, prepare_access
 from orthosis_services.launcher.default_model import (
     ProvidedModel,
     given_model,
@@ -127,6 +128,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"], default="INFO",
         help="the launcher's log level (INFO)",
     )  # fmt: skip
+    parser.add_argument(
+        "--control-plane-port", type=int, default=8000, metavar="PORT",
+        help="HTTP port of the control plane on 127.0.0.1 (8000)",
+    )  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -167,6 +172,12 @@ def launch(options: LaunchOptions, stop: threading.Event) -> None:
         model = _provide_model(options, layout)
         if stop.is_set():
             return
+        access = None
+        if "control_plane" in options.services:
+            try:
+                access = prepare_access(layout.root, options.control_plane_port)
+            except OSError as error:
+                raise LaunchError(f"cannot write the control plane's token: {error}") from None
         inputs = PlanInputs(
             devices=options.devices,
             seed=options.seed,
@@ -175,10 +186,13 @@ def launch(options: LaunchOptions, stop: threading.Event) -> None:
             model_version=model.version if model else 0,
             recordings_dir=layout.recordings,
             log_dir=layout.run_logs,
+            control_plane_port=options.control_plane_port,
+            control_plane_database=access.database if access else None,
+            control_plane_tokens=access.tokens_file if access else None,
         )
         services = plan(options.services, inputs)
         with _open_router(options) as router:
-            _run_services(router, services, options, layout, model, stop)
+            _run_services(router, services, options, layout, model, access, stop)
 
 
 def _provide_model(options: LaunchOptions, layout: StateLayout) -> ProvidedModel | None:
@@ -224,6 +238,7 @@ def _run_services(
     options: LaunchOptions,
     layout: StateLayout,
     model: ProvidedModel | None,
+    access: ControlPlaneAccess | None,
     stop: threading.Event,
 ) -> None:
     group = ProcessGroup(
@@ -244,7 +259,7 @@ def _run_services(
                 return  # stopped while starting: a requested stop, not a failure
         # The recorder announces its file right after its token: this wait is short.
         path = recording.next_path(_RECORDING_ANNOUNCEMENT_S) if recording else None
-        print(where_to_look(options, services, layout, model, path), flush=True)
+        print(where_to_look(options, services, layout, model, path, access), flush=True)
         _supervise(group, options.devices, layout, recording, EventPublisher(router), stop)
     finally:
         codes = group.stop(options.stop_timeout_s)

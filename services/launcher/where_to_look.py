@@ -6,6 +6,7 @@ from __future__ import annotations
 import shlex
 
 from orthosis import keys
+from orthosis_services.launcher.control_plane_access import ControlPlaneAccess
 from orthosis_services.launcher.default_model import ProvidedModel
 from orthosis_services.launcher.options import LaunchOptions
 from orthosis_services.launcher.service_plan import PlannedService, connect_endpoint
@@ -37,6 +38,7 @@ def where_to_look(
     layout: StateLayout,
     model: ProvidedModel | None,
     recording: str | None,
+    access: ControlPlaneAccess | None = None,
 ) -> str:
     endpoint = connect_endpoint(options.listen[0])
     first = options.devices[0]
@@ -56,6 +58,12 @@ def where_to_look(
         lines.append(f"  recording   {recording}")
     elif any(s.name == "recorder" for s in services):
         lines.append(f"  recordings  {layout.recordings}/")
+    if access is not None:
+        lines += [
+            f"  control     {access.page_url}",
+            f"              (therapist token {access.token}, development mode; "
+            f"API {access.url}docs)",
+        ]
     lines += [
         f"  logs        {layout.run_logs}/<service>.log",
         f"  watch       {subscriber_snippet(endpoint, keys.intent(first))}",

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 import zenoh
 from mcap.reader import make_reader
@@ -358,14 +359,28 @@ def in_window(messages: list[Any], start_ns: int, length_ns: int) -> set[int]:
     return {m.seq for m in messages if start_ns <= m.sensor_time_ns < start_ns + length_ns}
 
 
+def assert_control_plane_answers(banner: str, device: str) -> None:
+    """The URL the banner prints serves the page, and its token reads the API."""
+    found = re.search(r"control +(http://127\.0\.0\.1:\d+/)#token=(\S+)", banner)
+    assert found is not None, banner
+    url, token = found.groups()
+    assert httpx.get(url, timeout=10.0).status_code == 200  # the page, no token needed
+    headers = {"Authorization": f"Bearer {token}"}
+    answer = httpx.get(f"{url}api/devices/{device}", headers=headers, timeout=10.0)
+    assert answer.status_code == 200, answer.text
+    assert "control_plane" in answer.json()["services"]
+    assert httpx.get(f"{url}api/devices", timeout=10.0).status_code == 401
+
+
 @pytest.mark.skipif(bool(MISSING), reason=f"pipeline not complete yet: {MISSING} missing")
 def test_up_brings_the_whole_pipeline_to_100_hz(
     launch: Callable[..., Launcher], connect: Callable[[Launcher], zenoh.Session]
 ) -> None:
-    launcher = launch("--seed", "3")
-    launcher.wait_up()
+    launcher = launch("--seed", "3", "--control-plane-port", str(free_port()))
+    banner = launcher.wait_up()
     session = connect(launcher)
     device = "sim1"
+    assert_control_plane_answers(banner, device)
     streams: dict[str, Collector[Any]] = {
         "emg": Collector(session, keys.sensor(device, keys.Modality.EMG), EmgSample),
         "imu": Collector(session, keys.sensor(device, keys.Modality.IMU), JointAngleSample),
@@ -408,7 +423,7 @@ def test_up_brings_the_whole_pipeline_to_100_hz(
         collector.close()
 
     children = children_of(launcher.process.pid)
-    assert len(children) == 6, children
+    assert len(children) == 7, children
     assert_stopped_cleanly(launcher, children)
     assert_finished_recording(
         launcher,
