@@ -22,9 +22,10 @@ from pydantic import BaseModel
 from orthosis_services.control_plane.errors import InsecureSecretError, TokenFileError
 
 MIN_TOKEN_CHARACTERS = 16
-# Values that people paste from examples; any token containing one of them is refused.
+# Words of values people paste from examples; a token containing one is refused. Six letters
+# or more, so that a random token contains one by chance with odds below 1e-7.
 _PLACEHOLDERS = ("changeme", "change-me", "change_me", "placeholder", "replace", "example",
-                 "secret", "password", "token", "xxxx", "todo")  # fmt: skip
+                 "secret", "password")  # fmt: skip
 
 
 class Role(StrEnum):

@@ -62,9 +62,11 @@ def test_schemathesis_finds_no_server_error_and_no_schema_violation(
         # The stream never ends by itself: it is tested in test_control_plane_stream.
         "--exclude-path-regex", "/stream$",
         "--workers", "1", "--seed", "1", "--no-color", "--request-timeout", "30",
+        "--generation-database", "none",  # no .schemathesis/ left in the working directory
     ]  # fmt: skip
     run = subprocess.run(
         command,
+        cwd=tmp_path,  # whatever schemathesis writes stays out of the repository
         capture_output=True,
         text=True,
         timeout=240,

@@ -1,0 +1,128 @@
+"""The control plane's SQLite store on a real file: schema versioning, config and audit in one
+transaction, snapshots validated on load with clear errors for every kind of damage."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from orthosis.algorithm_config import Thresholds
+from orthosis.messages import DeviceConfig
+from orthosis.methods import train
+from orthosis.model_file import Model
+from orthosis.simulation import calibration_recording
+from orthosis_services.control_plane.errors import CorruptSnapshotError, SnapshotNotFoundError
+from orthosis_services.control_plane.store import (
+    SCHEMA_VERSION,
+    AuditEntry,
+    DatabaseVersionError,
+    Store,
+)
+
+
+@pytest.fixture(scope="module")
+def model() -> Model:
+    return train("dssm-partial", calibration_recording(0), seed=0)
+
+
+def audit(action: str, before: object = None, after: object = None) -> AuditEntry:
+    return AuditEntry("alice", "therapist", "d1", action, before, after)
+
+
+def test_the_schema_is_created_versioned_and_kept_across_opens(tmp_path: Path) -> None:
+    path = tmp_path / "cp.sqlite3"
+    Store(path).close()
+    with sqlite3.connect(path) as connection:
+        assert connection.execute("PRAGMA user_version").fetchone() == (SCHEMA_VERSION,)
+        assert connection.execute("PRAGMA journal_mode").fetchone() == ("wal",)
+    config = DeviceConfig(device="d1", config_version=3, thresholds=Thresholds(relax=0.7))
+    store = Store(path)
+    store.save_config(config, audit("set_thresholds", {"v": 2}, {"v": 3}))
+    store.close()
+    reopened = Store(path)
+    assert reopened.config("d1") == config
+    assert reopened.configured_devices() == ["d1"]
+    [entry] = reopened.audit_entries()
+    assert (entry.who, entry.action, entry.before, entry.after) == (
+        "alice", "set_thresholds", {"v": 2}, {"v": 3},
+    )  # fmt: skip
+    reopened.close()
+
+
+def test_a_database_from_a_newer_version_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "future.sqlite3"
+    with sqlite3.connect(path) as connection:
+        connection.execute(f"PRAGMA user_version = {SCHEMA_VERSION + 1}")
+    with pytest.raises(DatabaseVersionError, match="newer than this control plane"):
+        Store(path)
+
+
+def test_snapshots_round_trip_and_deletion_is_audited(tmp_path: Path, model: Model) -> None:
+    store = Store(tmp_path / "cp.sqlite3")
+    row = store.add_snapshot(
+        "d1", model, name="n", note="", created_by="alice", automatic=False,
+        audit=audit("snapshot_saved", None, {"name": "n"}),
+    )  # fmt: skip
+    assert store.snapshot_model(row.id).document == model.document
+    assert [s.id for s in store.snapshots("d1")] == [row.id]
+    assert store.snapshots("d2") == []
+    store.delete_snapshot(row.id, audit("snapshot_deleted", {"id": row.id}, None))
+    with pytest.raises(SnapshotNotFoundError, match=f"no snapshot {row.id}"):
+        store.snapshot_model(row.id)
+    actions = [(e.action, e.after) for e in store.audit_entries(device="d1")]
+    assert actions == [("snapshot_saved", {"name": "n", "id": row.id}), ("snapshot_deleted", None)]
+    store.close()
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        (lambda data: "{not json", "model data is not JSON"),
+        (lambda data: json.dumps({"model": {}}), "lacks its format version"),
+        (lambda data: json.dumps({"format_version": 1}), "holds no model document"),
+        (
+            lambda data: json.dumps(
+                {**json.loads(data), "model": {**json.loads(data)["model"], "format_version": 99}}
+            ),
+            "model format version 99 is not supported",
+        ),
+        (
+            lambda data: json.dumps(
+                {**json.loads(data), "model": {**json.loads(data)["model"], "learners": []}}
+            ),
+            "stored model is invalid",
+        ),
+    ],
+)
+def test_damaged_model_data_is_refused_with_a_clear_error(
+    tmp_path: Path, model: Model, damage: object, message: str
+) -> None:
+    path = tmp_path / "cp.sqlite3"
+    store = Store(path)
+    row = store.add_snapshot(
+        "d1", model, name="n", note="", created_by="a", automatic=True, audit=None
+    )
+    with sqlite3.connect(path) as connection:
+        (data,) = connection.execute("SELECT model FROM snapshot").fetchone()
+        assert callable(damage)
+        connection.execute("UPDATE snapshot SET model = ?", (damage(data),))
+    with pytest.raises(CorruptSnapshotError, match=message):
+        store.snapshot_model(row.id)
+    assert store.snapshot(row.id).name == "n"  # the metadata is still readable
+    store.close()
+
+
+def test_an_unknown_stored_format_version_is_refused(tmp_path: Path, model: Model) -> None:
+    path = tmp_path / "cp.sqlite3"
+    store = Store(path)
+    row = store.add_snapshot(
+        "d1", model, name="n", note="", created_by="a", automatic=True, audit=None
+    )
+    with sqlite3.connect(path) as connection:
+        connection.execute("UPDATE snapshot SET format_version = 7")
+    with pytest.raises(CorruptSnapshotError, match="stored format version 7 is not supported"):
+        store.snapshot_model(row.id)
+    store.close()
