@@ -8,11 +8,13 @@ import threading
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from orthosis.intents import Intent, MotorCommand
 from orthosis.messages import Cue
 from orthosis.protocols import Condition, ProtocolStep
 from orthosis.simulation import SimulatedSubject
+from orthosis_services.gateway.settings import GatewaySettings
 from orthosis_services.gateway.simulated_source import CueFollowingSource
 from orthosis_services.gateway.sources import EmgReading, LabelReading, ScalarReading
 
@@ -88,3 +90,10 @@ def test_the_source_follows_cues_and_yields_no_labels() -> None:
     closing = np.array([r.emg for r in emg[-50:]]).mean()
     relaxed = np.array([r.emg for r in rest if isinstance(r, EmgReading)][50:100]).mean()
     assert closing > 1.5 * relaxed  # the subject closed its hand, then relaxed
+
+
+def test_follow_cues_is_only_for_the_free_simulated_subject() -> None:
+    assert GatewaySettings(devices=["d1"], follow_cues=True).follow_cues
+    for wrong in ({"script": "abbreviated"}, {"source": "csv", "recordings": ["x.csv"]}):
+        with pytest.raises(ValidationError, match="follow-cues"):
+            GatewaySettings(devices=["d1"], follow_cues=True, **wrong)
