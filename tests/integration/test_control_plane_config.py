@@ -88,12 +88,36 @@ def test_a_threshold_change_is_answered_with_the_version_inference_applied(
         assert status["online"] is True
         assert status["intent"] in ("relax", "open", "close")
         assert status["rates_hz"]["intent"] > 0
-        [entry] = client.get("/api/audit", params={"device": DEVICE}).json()
-        assert entry["who"] == "alice"
-        assert entry["role"] == "therapist"
-        assert entry["action"] == "set_thresholds"
-        assert entry["before"]["config_version"] == 0
-        assert entry["after"] == {"config_version": 1, "thresholds": CHANGED}
+
+        # Advanced: the oracle settings the same way; the thresholds stay as they were.
+        oracle = {**before["oracle"], "pool_size": 30, "correction_entropy": 0.5}
+        answer = client.put(f"/api/devices/{DEVICE}/oracle", json=oracle)
+        assert answer.status_code == 200, answer.text
+        assert answer.json() == {"config_version": 2, "applied_version": 2}
+        applied = events.expect(config_applied(2), what="inference's config_applied 2")
+        assert applied.details["oracle"] == oracle
+        assert applied.details["thresholds"] == CHANGED
+
+        def oracle_applied(event: Event) -> bool:
+            return (
+                event.service == "oracle"
+                and event.kind == "config_applied"
+                and (event.details.get("config_version") == 2)
+            )
+
+        # The oracle may have said so before inference did: look at what was seen, then wait.
+        if not any(oracle_applied(event) for event in events.seen):
+            events.expect(oracle_applied, what="the oracle's config_applied 2")
+
+        first, second = client.get("/api/audit", params={"device": DEVICE}).json()
+        assert first["who"] == "alice"
+        assert first["role"] == "therapist"
+        assert first["action"] == "set_thresholds"
+        assert first["before"]["config_version"] == 0
+        assert first["after"] == {"config_version": 1, "thresholds": CHANGED}
+        assert second["action"] == "set_oracle"
+        assert second["before"] == {"config_version": 1, "oracle": before["oracle"]}
+        assert second["after"] == {"config_version": 2, "oracle": oracle}
 
 
 def test_bad_bodies_unknown_devices_and_bad_tokens_get_clear_4xx(
