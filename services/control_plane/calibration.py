@@ -15,6 +15,7 @@ from orthosis import keys
 from orthosis.errors import InvalidInputError
 from orthosis.model_file import Model
 from orthosis.protocols import ProtocolTiming, ScriptedSession, abbreviated_protocol
+from orthosis_services.bus.channel_pump import ChannelPump
 from orthosis_services.control_plane.auth import Principal
 from orthosis_services.control_plane.calibration_run import (
     ACTIVE_STATES,
@@ -68,11 +69,54 @@ class CalibrationConflictError(ControlPlaneError):
     a needed service absent); the text says which."""
 
 
+class PresenceBoard:
+    """Which services hold liveliness tokens, per device: a subscription declared on first
+    use (nothing is declared when the app is built), with history, whose pump only updates
+    the board."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._session = session
+        self._present: dict[str, set[str]] = {}
+        self._lock = threading.Lock()
+        self._pump: ChannelPump | None = None
+
+    def services(self, device: str) -> set[str]:
+        with self._lock:
+            if self._pump is None:
+                self._pump = ChannelPump(
+                    self._session.liveliness().declare_subscriber(
+                        keys.ALL_ALIVE, zenoh.handlers.FifoChannel(256), history=True
+                    ),
+                    self._on_change,
+                    name="calibration presence",
+                )
+            return set(self._present.get(device, ()))
+
+    def close(self) -> None:
+        with self._lock:
+            pump, self._pump = self._pump, None
+        if pump is not None:
+            pump.close()
+
+    def _on_change(self, sample: zenoh.Sample) -> None:
+        parts = str(sample.key_expr).split("/")
+        if len(parts) != 4:
+            return
+        device, service = parts[1], parts[3]
+        with self._lock:
+            services = self._present.setdefault(device, set())
+            if sample.kind == zenoh.SampleKind.PUT:
+                services.add(service)
+            else:
+                services.discard(service)
+
+
 class Calibrations:
     """One calibration at a time per device; every device's last one is kept for status."""
 
     def __init__(self, deps: CalibrationDeps) -> None:
         self._deps = deps
+        self._presence = PresenceBoard(deps.session)
         self._runs: dict[str, CalibrationRun] = {}
         self._motor_seq: dict[str, int] = {}
         self._lock = threading.Lock()
@@ -144,14 +188,19 @@ class Calibrations:
             run.cancel()
         for run in runs:
             run.join(timeout_s)
+        self._presence.close()
 
     def _present(self, device: str) -> set[str]:
-        """The services holding a liveliness token for ``device`` (empty for a bad id)."""
+        """The services holding a liveliness token for ``device`` (empty for a bad id): as
+        the presence subscription has seen them, else as a liveliness query answers (the
+        subscription's history may not have arrived yet)."""
         try:
             selector = keys.alive(device, "*")
         except InvalidInputError:
             return set()
-        services: set[str] = set()
+        services = self._presence.services(device)
+        if set(REQUIRED_SERVICES) <= services:
+            return services
         replies = self._deps.session.liveliness().get(selector, timeout=PRESENCE_TIMEOUT_S)
         for reply in replies:
             if reply.ok is not None:

@@ -20,10 +20,9 @@ import zenoh
 from orthosis import keys
 from orthosis.algorithm_config import AlgorithmConfig
 from orthosis.errors import OrthosisError
-from orthosis.intents import INITIAL_MOTOR_COMMAND, Intent, MotorCommand
+from orthosis.intents import Intent, MotorCommand
 from orthosis.keys import Modality
 from orthosis.messages import (
-    CalibrationMotorCommand,
     Cue,
     EmgSample,
     JointAngleSample,
@@ -44,13 +43,13 @@ from orthosis_services.bus import (
 )
 from orthosis_services.control_plane.auth import Principal
 from orthosis_services.control_plane.calibration_capture import CueMark, SensorCapture
+from orthosis_services.control_plane.calibration_motor import MotorHeartbeat
 from orthosis_services.control_plane.errors import ControlPlaneError
 
 logger = logging.getLogger(__name__)
 
 SERVICE = "control_plane"
-# Below the motor bridge's default watchdog timeout (100 ms) with room for a late wake-up.
-HEARTBEAT_S = 0.02
+POLL_S = 0.02  # how often the worker looks for a cancel between cues
 FIRST_SAMPLE_TIMEOUT_S = 5.0
 
 
@@ -237,10 +236,7 @@ class CalibrationRun:
         capture = SensorCapture()
         cues = TypedPublisher(session, keys.cue(device), Cue, Delivery.STATE)
         labels = TypedPublisher(session, keys.label(device), LabelSample, Delivery.DATA_STREAM)
-        motor = TypedPublisher(
-            session, keys.calibration_motor(device), CalibrationMotorCommand, Delivery.COMMAND
-        )
-        command = INITIAL_MOTOR_COMMAND
+        motor = MotorHeartbeat(session, device, self.calibration_id, seq_start=self._motor_seq)
         finished = False
         try:
             with Inbox(session, reporter) as inbox:
@@ -255,18 +251,20 @@ class CalibrationRun:
                     keys.sensor(device, Modality.PRESSURE), PressureSample, capture.on_pressure
                 )
                 self._await_first_sample(inbox, capture)
-                marks, command = self._give_cues(inbox, reporter, capture, cues, labels, motor)
+                motor.start()
+                marks = self._give_cues(inbox, reporter, capture, cues, labels, motor)
                 finished = True
         finally:
             # Finished, cancelled or failed: the subject relaxes, the bridge holds the motor.
             text = "Calibration finished: relax" if finished else "Calibration stopped: relax"
             try:
-                self._send_motor(motor, command, active=False)
+                motor.stop()
+                self._motor_seq = motor.next_seq
                 cues.put(self._cue_message(None, capture.sensor_time_now_ns(), text))
             finally:
                 reporter.flush()
-                for publisher in (cues, labels, motor):
-                    publisher.close()
+                cues.close()
+                labels.close()
         name = f"calibration-{device}-{self.calibration_id}"
         return capture.recording(name, marks)
 
@@ -280,7 +278,7 @@ class CalibrationRun:
                     f"no EMG from device {self.device} within {FIRST_SAMPLE_TIMEOUT_S:g} s: "
                     "is its gateway streaming?"
                 )
-            inbox.dispatch(HEARTBEAT_S)
+            inbox.dispatch(POLL_S)
 
     def _give_cues(
         self,
@@ -289,34 +287,29 @@ class CalibrationRun:
         capture: SensorCapture,
         cues: TypedPublisher[Cue],
         labels: TypedPublisher[LabelSample],
-        motor: TypedPublisher[CalibrationMotorCommand],
-    ) -> tuple[list[CueMark], MotorCommand]:
+        motor: MotorHeartbeat,
+    ) -> list[CueMark]:
+        """Cues and motor commands on time (from the first cue), recording meanwhile."""
         steps = self.protocol.steps
         motor_events = self.protocol.motor_events()
         marks: list[CueMark] = []
-        command = INITIAL_MOTOR_COMMAND
         next_cue = next_motor = 0
-        last_heartbeat_ns = 0
         self._started_ns = started_ns = time.monotonic_ns()
         while True:
-            now_ns = time.monotonic_ns()
-            elapsed_ns = now_ns - started_ns
-            changed = False
+            elapsed_ns = time.monotonic_ns() - started_ns
             while next_cue < len(steps) and steps[next_cue].start_ns <= elapsed_ns:
                 marks.append(self._give_cue(next_cue, capture, cues, labels))
                 next_cue += 1
             while next_motor < len(motor_events) and motor_events[next_motor][0] <= elapsed_ns:
                 command = motor_events[next_motor][1]
+                motor.command(command)
                 self._set(motor_command=command)
-                next_motor, changed = next_motor + 1, True
-            if changed or now_ns - last_heartbeat_ns >= HEARTBEAT_S * 1e9:
-                self._send_motor(motor, command, active=True)
-                last_heartbeat_ns = now_ns
+                next_motor += 1
             if elapsed_ns >= self.protocol.duration_ns:
-                return marks, command
+                return marks
             if self._cancel.is_set():
                 raise CalibrationCancelledError(f"cancelled at step {next_cue}")
-            due_ns = [self.protocol.duration_ns, last_heartbeat_ns - started_ns + HEARTBEAT_S * 1e9]
+            due_ns = [self.protocol.duration_ns, elapsed_ns + round(POLL_S * 1e9)]
             if next_cue < len(steps):
                 due_ns.append(steps[next_cue].start_ns)
             if next_motor < len(motor_events):
@@ -369,18 +362,3 @@ class CalibrationRun:
             wall_time_ns=time.time_ns(),
             final=step is None,
         )
-
-    def _send_motor(
-        self, motor: TypedPublisher[CalibrationMotorCommand], command: MotorCommand, *, active: bool
-    ) -> None:
-        motor.put(
-            CalibrationMotorCommand(
-                device=self.device,
-                calibration_id=self.calibration_id,
-                seq=self._motor_seq,
-                active=active,
-                command=command,
-                wall_time_ns=time.time_ns(),
-            )
-        )
-        self._motor_seq += 1
