@@ -1,5 +1,5 @@
 """What the control plane knows about each device from the bus: presence, the latest intent,
-motor command, oracle status, model and error, and message rates over a sliding window.
+motor command, model and error, and message rates over a sliding window.
 Updated from the link's threads, read from request threads; one lock guards it all."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import cast
 
 from orthosis.intents import Intent, MotorCommand
-from orthosis.messages import Event, IntentMessage, MotorCommandMessage, OracleStatus
+from orthosis.messages import Event, IntentMessage, MotorCommandMessage
 from orthosis_services.control_plane.api_models import (
     DeviceStatus,
     IntentName,
@@ -92,10 +92,6 @@ class DeviceStatusBoard:
     def motor_command(self, message: MotorCommandMessage) -> None:
         with self._lock:
             self._device(message.device).motor_command = message
-
-    def oracle_status(self, message: OracleStatus) -> None:
-        with self._lock:
-            self._device(message.device).oracle_updates = message.oracle_updates
 
     def event(self, event: Event) -> None:
         with self._lock:

@@ -1,5 +1,5 @@
-"""The control plane's side of the bus: it watches presence, intents, motor commands, oracle
-status, models and events of every device; serves each device's stored config on the
+"""The control plane's side of the bus: it watches presence, intents, motor commands, models
+and events of every device; serves each device's stored config on the
 ``keys.config`` queryable (so a late starter gets it); publishes configs and models; and lets
 a caller wait until inference confirms a change (its ``config_applied`` / ``model_adopted``
 event, or an intent that already carries the new version)."""
@@ -21,7 +21,6 @@ from orthosis.messages import (
     IntentMessage,
     ModelAnnouncement,
     MotorCommandMessage,
-    OracleStatus,
     encode,
 )
 from orthosis.model_file import Model
@@ -123,7 +122,8 @@ class PipelineLink:
         )
         self._inbox.subscribe(f"{every}/intent", IntentMessage, self._on_intent)
         self._inbox.subscribe(f"{every}/motor/command", MotorCommandMessage, self._on_motor)
-        self._inbox.subscribe(f"{every}/oracle/status", OracleStatus, self._on_oracle_status)
+        # Not oracle/status: another 100 Hz stream to decode (a third of this service's CPU)
+        # for nothing the intents do not already carry (their oracle_updates).
         self._queryable = self.session.declare_queryable(
             f"{every}/config", zenoh.handlers.FifoChannel(64)
         )
@@ -310,6 +310,8 @@ class PipelineLink:
         self.board.arrived(received.device, received.topic)
         self.board.intent(message)
         self._observe(received.device, message)
+        if not self.hub.listened(received.device):
+            return  # no item built 100 times a second for nobody
         self.hub.publish(
             received.device,
             StreamItem(
@@ -326,10 +328,6 @@ class PipelineLink:
     def _on_motor(self, received: Received[MotorCommandMessage]) -> None:
         self.board.arrived(received.device, received.topic)
         self.board.motor_command(received.message)
-
-    def _on_oracle_status(self, received: Received[OracleStatus]) -> None:
-        self.board.arrived(received.device, received.topic)
-        self.board.oracle_status(received.message)
 
     def _on_presence(self, sample: zenoh.Sample) -> None:
         parts = str(sample.key_expr).split("/")

@@ -46,6 +46,10 @@ class StreamHub:
         with self._lock:
             self._clients[client.device].discard(client)
 
+    def listened(self, device: str) -> bool:
+        with self._lock:
+            return bool(self._clients.get(device))
+
     def publish(self, device: str, item: StreamItem) -> None:
         """From any thread but the clients' loops."""
         with self._lock:
