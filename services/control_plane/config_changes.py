@@ -13,7 +13,11 @@ from orthosis.messages import DeviceConfig
 from orthosis_services.bus.model_source import model_of
 from orthosis_services.control_plane.api_models import ConfigApplied, ConfigView
 from orthosis_services.control_plane.auth import Principal
-from orthosis_services.control_plane.errors import ModelUnavailableError
+from orthosis_services.control_plane.errors import (
+    ChangeRejectedError,
+    ModelUnavailableError,
+    NotAcknowledgedError,
+)
 from orthosis_services.control_plane.pipeline_link import PipelineLink
 from orthosis_services.control_plane.store import AuditEntry, Store
 
@@ -78,7 +82,15 @@ class ConfigChanges:
                     before=_part(before, part), after=_part(after, part),
                 ),
             )  # fmt: skip
-            self._link.publish_config(after, self._ack_timeout_s)
+            try:
+                self._link.publish_config(after, self._ack_timeout_s)
+            except (NotAcknowledgedError, ChangeRejectedError) as error:
+                # Stored (a starting inference will get it) but not confirmed: say so.
+                self._store.audit(
+                    AuditEntry(who.name, who.role.value, device, "config_unconfirmed",
+                               {"config_version": version}, {"reason": str(error)})
+                )  # fmt: skip
+                raise
             confirmed = self._link.board.applied_version(device)
             return ConfigApplied(
                 config_version=version,

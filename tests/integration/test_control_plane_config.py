@@ -169,9 +169,13 @@ def test_bad_bodies_unknown_devices_and_bad_tokens_get_clear_4xx(
         refused = monitor.put(url, json=CHANGED)
         assert refused.status_code == 403
         assert "monitor 'screen' may only read" in refused.json()["detail"]
-        # Nothing a monitor tried was stored; the timed-out therapist change was (and audited).
+        # Nothing a monitor tried was stored; the timed-out therapist change was, and the
+        # audit log says it was never confirmed.
         audit = monitor.get("/api/audit").json()
-        assert [(e["who"], e["action"]) for e in audit] == [("alice", "set_thresholds")]
+        assert [(e["who"], e["action"]) for e in audit] == [
+            ("alice", "set_thresholds"), ("alice", "config_unconfirmed"),
+        ]  # fmt: skip
+        assert "did not confirm config version 1" in audit[1]["after"]["reason"]
 
 
 def test_two_therapists_writing_at_once_are_both_applied_in_order_and_audited(
