@@ -251,6 +251,13 @@ def test_config_survives_a_restart_and_reaches_a_late_inference(
     services["inference"].restart()
     applied = events.expect(config_applied(1), what="the restarted inference's config_applied")
     assert applied.details["thresholds"] == CHANGED
+    services["oracle"].kill()
+    services["oracle"].restart()
+    events.expect(
+        lambda e: e.service == "oracle" and e.kind == "config_applied"
+        and e.details.get("config_version") == 1,
+        what="the restarted oracle's config_applied",
+    )  # fmt: skip
     with control_plane.client() as client:
         again = client.put(f"/api/devices/{DEVICE}/thresholds", json={**CHANGED, "open": 0.5})
         assert again.status_code == 200, again.text
