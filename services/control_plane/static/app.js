@@ -128,14 +128,19 @@ async function loadDevices() {
   const select = $("device");
   const known = new Set(devices.map((d) => d.device));
   const current = state.device && known.has(state.device) ? state.device : null;
-  select.replaceChildren(
-    ...devices.map((d) => {
-      const option = document.createElement("option");
-      option.value = d.device;
-      option.textContent = `${d.device}${d.online ? "" : " (offline)"}`;
-      return option;
-    })
-  );
+  const labels = devices.map((d) => `${d.device}${d.online ? "" : " (offline)"}`);
+  const shown = Array.from(select.options, (option) => option.textContent);
+  // Rebuilt only when the list changed, so that an open picker is not reset under the hand.
+  if (labels.join("\n") !== shown.join("\n")) {
+    select.replaceChildren(
+      ...devices.map((d, i) => {
+        const option = document.createElement("option");
+        option.value = d.device;
+        option.textContent = labels[i];
+        return option;
+      })
+    );
+  }
   const chosen = current || (devices.length ? devices[0].device : null);
   if (chosen) select.value = chosen;
   if (chosen !== state.device) await selectDevice(chosen);
