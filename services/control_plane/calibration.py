@@ -190,7 +190,7 @@ class Calibrations:
             run.join(timeout_s)
         self._presence.close()
 
-    def _present(self, device: str) -> set[str]:
+    def _present(self, device: str, wanted: tuple[str, ...]) -> set[str]:
         """The services holding a liveliness token for ``device`` (empty for a bad id): as
         the presence subscription has seen them, else as a liveliness query answers (the
         subscription's history may not have arrived yet)."""
@@ -199,7 +199,7 @@ class Calibrations:
         except InvalidInputError:
             return set()
         services = self._presence.services(device)
-        if set(REQUIRED_SERVICES) <= services:
+        if services and set(wanted) <= services:
             return services
         replies = self._deps.session.liveliness().get(selector, timeout=PRESENCE_TIMEOUT_S)
         for reply in replies:
@@ -207,8 +207,8 @@ class Calibrations:
                 services.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
         return services
 
-    def _check_known(self, device: str) -> set[str]:
-        present = self._present(device)
+    def _check_known(self, device: str, wanted: tuple[str, ...] = ()) -> set[str]:
+        present = self._present(device, wanted)
         if not present:
             raise UnknownDeviceError(
                 f"device {device[:80]!r} is unknown: no service serves it on the bus"
@@ -216,7 +216,7 @@ class Calibrations:
         return present
 
     def _check_services(self, device: str) -> None:
-        present = self._check_known(device)
+        present = self._check_known(device, REQUIRED_SERVICES)
         missing = [service for service in REQUIRED_SERVICES if service not in present]
         if missing:
             raise CalibrationConflictError(
