@@ -88,7 +88,17 @@ def parse_services(text: str) -> tuple[str, ...]:
 def service_arguments(name: str, inputs: PlanInputs) -> list[str]:
     """The service's own arguments (after the shared ``--mode/--connect/--device``)."""
     if name == "gateway":
-        return ["--source", "simulated", "--seed", str(inputs.seed), "--pacing", "realtime"]
+        # The free-practising subject performs a cue as soon as one arrives, so a calibration
+        # started from the control plane records what its labels say.
+        return [
+            "--source",
+            "simulated",
+            "--seed",
+            str(inputs.seed),
+            "--pacing",
+            "realtime",
+            "--follow-cues",
+        ]
     if name in MODEL_USERS:
         if inputs.model_path is None:
             raise ValueError(f"{name} needs a model")
