@@ -183,6 +183,9 @@ def test_slider_change_reaches_inference_and_the_page_shows_the_applied_version(
         lambda e: e.service == "motor_bridge" and e.kind == "calibration_ended",
         what="the bridge holding the motor after the cancel",
     )
+    # No request of the whole session failed: the page shows every error it gets.
+    error = by_testid(browser, "error")
+    assert error.is_displayed() is False, f"{error.text}\n{control_plane.service.log()}"
 
 
 def test_a_wrong_token_is_shown_as_401(
