@@ -15,11 +15,11 @@ from orthosis.evaluation import (
     EvaluationRow,
     evaluate,
     evaluate_model,
-    load_recording,
     summarise,
 )
 from orthosis.methods import METHODS, parse_method
 from orthosis.model_file import Method, load_model
+from orthosis_services.recordings.mcap_recording import load_any_recording as load_recording
 
 DATA_ROOT = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 LAB_SESSION = DATA_ROOT / "roam-orthosis" / "2022_12_14"

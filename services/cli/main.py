@@ -14,6 +14,8 @@ from orthosis_services.cli import (
     train_command,
 )
 from orthosis_services.launcher import up_command
+from orthosis_services.recordings import recording_command
+from orthosis_services.replay import replay_command
 
 SUBCOMMANDS: tuple[tuple[str, ModuleType, str], ...] = (
     ("up", up_command, "start the whole system on one machine: embedded router, simulated subject"),
@@ -21,6 +23,8 @@ SUBCOMMANDS: tuple[tuple[str, ModuleType, str], ...] = (
     ("train", train_command, "train a method on a labelled recording and write a model file"),
     ("study", study_command, "run the evaluation protocols on the real data sets"),
     ("experiment", experiment_command, "the paper's study on synthetic subjects: Table II, Fig. 3"),
+    ("recording", recording_command, "inspect, repair or import MCAP recordings"),
+    ("replay", replay_command, "publish a recording's sensor topics back into a running pipeline"),
 )
 
 

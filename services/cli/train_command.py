@@ -9,7 +9,6 @@ from pathlib import Path
 
 from orthosis.algorithm_config import AlgorithmConfig
 from orthosis.errors import OrthosisError
-from orthosis.evaluation import load_recording
 from orthosis.methods import METHODS, SUPERVISED_EMG, train
 from orthosis.model_file import save_model
 from orthosis_services.cli.evaluate_command import (
@@ -17,6 +16,7 @@ from orthosis_services.cli.evaluate_command import (
     parse_subsets,
     parse_thresholds,
 )
+from orthosis_services.recordings.mcap_recording import load_any_recording as load_recording
 
 PROG = "orthosis train"
 

@@ -64,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--lockstep-timeout-s", type=float, metavar="S",
         help="lockstep: how long to wait for a tick's motor command (10)",
     )  # fmt: skip
+    pacing.add_argument(
+        "--lockstep-window", type=int, metavar="TICKS",
+        help="lockstep: ticks in flight without a motor command yet (1; still exact above)",
+    )  # fmt: skip
     parser.add_argument(
         "--linger", action=argparse.BooleanOptionalAction,
         help="stay (and stay present) after a finite source ends, until SIGTERM (off: exit 0)",

@@ -1,6 +1,14 @@
 """When the gateway publishes a reading: paced against the wall clock (optionally faster or
-slower), as fast as possible, or — lockstep — only after the motor command of the last
-completed tick has been seen, so a replay through the services is deterministic."""
+slower), as fast as possible, or — lockstep — with at most ``window`` ticks whose motor
+command has not been seen yet, so a replay through the services is complete and
+deterministic.
+
+Why a window is still exact: inference processes tick T only after the oracle's status of
+tick T−1 and the model it names (``inference.oracle_barrier``), so ticks queued at inference
+wait their turn; the window only bounds how many are queued, keeping every queue on the path
+far below its capacity (Zenoh's DROP never fires, nothing is lost). A window of 1 is the
+strict one-tick-at-a-time handshake.
+"""
 
 from __future__ import annotations
 
@@ -48,10 +56,13 @@ def completed_tick(emg_time_ns: int) -> int:
 
 
 class LockstepGate:
-    """Tracks the highest motor-command seq seen and waits for a tick's command.
+    """Tracks the highest motor-command seq seen and waits until few enough ticks are in
+    flight.
 
     ``dispatch(timeout_s)`` handles the inbox (it calls ``seen`` for each command); the gate
-    calls it until the command of the tick arrives, the deadline passes, or ``stop`` is set.
+    calls it until the command it waits for arrives, the deadline passes, or ``stop`` is set.
+    After the EMG reading that completes tick T it waits for the command of tick
+    ``T − window + 1`` (``awaited_tick``), so at most ``window`` ticks are unanswered.
     """
 
     def __init__(
@@ -59,9 +70,14 @@ class LockstepGate:
         dispatch: Callable[[float], object],
         timeout_s: float,
         clock_s: Callable[[], float] = time.monotonic,
+        *,
+        window: int = 1,
     ) -> None:
+        if window < 1:
+            raise ValueError(f"lockstep window must be at least 1 tick, got {window}")
         self._dispatch = dispatch
         self.timeout_s = timeout_s
+        self.window = window
         self._clock_s = clock_s
         self.highest_seq = -1
         self.waited_tick = -1
@@ -69,8 +85,12 @@ class LockstepGate:
     def seen(self, seq: int) -> None:
         self.highest_seq = max(self.highest_seq, seq)
 
+    def awaited_tick(self, emg_time_ns: int) -> int:
+        """The tick whose command must be seen before the next reading goes out."""
+        return completed_tick(emg_time_ns) - self.window + 1
+
     def needs_wait(self, emg_time_ns: int) -> bool:
-        return completed_tick(emg_time_ns) > self.waited_tick
+        return self.awaited_tick(emg_time_ns) > self.waited_tick
 
     def wait_for(self, tick: int, stop: threading.Event) -> bool | None:
         """True once a command with seq ≥ ``tick`` was seen, False on timeout, None if

@@ -38,7 +38,7 @@ from orthosis_services.bus import (
     TypedPublisher,
     wait_for_presence,
 )
-from orthosis_services.gateway.pacing import AsapPacer, LockstepGate, RealtimePacer, completed_tick
+from orthosis_services.gateway.pacing import AsapPacer, LockstepGate, RealtimePacer
 from orthosis_services.gateway.settings import GatewaySettings
 from orthosis_services.gateway.sources import (
     EmgReading,
@@ -124,7 +124,11 @@ class DeviceStreamer:
         self._gate: LockstepGate | None = None
         if settings.pacing == "lockstep" and not source.live:
             self._inbox = Inbox(session, self.reporter, sequence=_AnySeq())
-            self._gate = LockstepGate(self._inbox.dispatch, settings.lockstep_timeout_s)
+            self._gate = LockstepGate(
+                self._inbox.dispatch,
+                settings.lockstep_timeout_s,
+                window=settings.lockstep_window,
+            )
             gate = self._gate
             self._inbox.subscribe(
                 keys.motor_command(device),
@@ -168,7 +172,7 @@ class DeviceStreamer:
             if isinstance(reading, EmgReading):
                 self.reporter.flush()
                 if self._gate is not None and self._gate.needs_wait(reading.sensor_time_ns):
-                    outcome = self._lockstep(completed_tick(reading.sensor_time_ns), stop)
+                    outcome = self._lockstep(self._gate.awaited_tick(reading.sensor_time_ns), stop)
                     if outcome != "running":
                         return outcome
         if stop.is_set():

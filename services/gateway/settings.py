@@ -42,6 +42,9 @@ class GatewaySettings(BaseSettings):
     pacing: Pacing = "realtime"
     speed: float = Field(1.0, gt=0.0, le=1_000.0, description="realtime pacing: sensor s per s")
     lockstep_timeout_s: float = Field(10.0, gt=0.0)
+    # Ticks in flight in lockstep (see pacing.py for why more than one is still exact); 1 is
+    # the strict handshake, ~32 keeps every process busy without filling any queue.
+    lockstep_window: int = Field(1, ge=1, le=1024)
     linger: bool = Field(False, description="keep running (and present) after a source ends")
     wait_for: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="services whose presence to await before streaming"

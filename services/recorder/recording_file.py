@@ -80,18 +80,24 @@ class RecordingFile:
         chunk_size_bytes: int,
         compression: Compression,
         metadata: Mapping[str, str],
+        library: str = LIBRARY,
     ) -> None:
         self.path = path
         self._stream = stream
         self._writer = Writer(
-            stream, chunk_size=chunk_size_bytes, compression=_COMPRESSION[compression]
+            stream,
+            chunk_size=chunk_size_bytes,
+            compression=_COMPRESSION[compression],
+            # mcap 1.6 writes a summary offset to an empty attachment-index group, which
+            # ``mcap doctor`` rejects; summary offsets are optional and readers do not need them.
+            use_summary_offsets=False,
         )
         self._schemas: dict[type[Message], int] = {}
         self._channels: dict[str, int] = {}
         self.message_counts: dict[str, int] = {}
         self._unflushed = 0
         try:
-            self._writer.start(profile=PROFILE, library=LIBRARY)
+            self._writer.start(profile=PROFILE, library=library)
             self._writer.add_metadata("recording", dict(metadata))
             self._stream.flush()  # the header is on disk before the first message arrives
         except OSError as error:

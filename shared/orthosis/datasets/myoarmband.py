@@ -98,6 +98,13 @@ def load_myoarmband_session(
 ) -> Recording:
     """The cycles ``cycles`` (all four if None) of one session folder (``training0``,
     ``Test0``, ``Test1``), in the order given, as one labelled stream named ``name``."""
+    return stream_recording(name, myoarmband_session_holds(directory, cycles))
+
+
+def myoarmband_session_holds(
+    directory: str | os.PathLike[str], cycles: Sequence[int] | None = None
+) -> list[Hold]:
+    """The holds of ``load_myoarmband_session`` in protocol order, before they are joined."""
     folder = Path(directory)
     chosen = CYCLES if cycles is None else tuple(cycles)
-    return stream_recording(name, protocol_holds([cycle_repetition(folder, c) for c in chosen]))
+    return protocol_holds([cycle_repetition(folder, c) for c in chosen])

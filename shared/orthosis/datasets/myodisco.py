@@ -139,6 +139,14 @@ def load_myodisco_session(
 ) -> Recording:
     """The repetitions ``reps`` (all if None) of one session folder, in the order given,
     as one labelled stream named ``name``."""
+    return stream_recording(name, myodisco_session_holds(directory, reps))
+
+
+def myodisco_session_holds(
+    directory: str | os.PathLike[str], reps: Sequence[int] | None = None
+) -> list[Hold]:
+    """The holds of ``load_myodisco_session`` in protocol order, before they are joined (the
+    200 Hz raw stream an importer writes as sensor messages)."""
     folder = Path(directory)
     files = session_files(folder)
     chosen = list(files) if reps is None else list(reps)
@@ -162,7 +170,7 @@ def load_myodisco_session(
         )
         for rep in chosen
     ]
-    return stream_recording(name, protocol_holds(repetitions))
+    return protocol_holds(repetitions)
 
 
 def _raw(path: Path) -> NDArray[np.float64]:

@@ -1,0 +1,149 @@
+"""What ``orthosis recording info`` shows about a recording: per topic the message count,
+rate and time span, the model versions seen, the metadata, and — when the recording holds
+both labels and classifier motor commands — the motor-command accuracy of the session."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from orthosis.messages import IntentMessage, LabelSample, ModelAnnouncement, MotorCommandMessage
+from orthosis.metrics import motor_command_accuracy
+from orthosis_services.recordings.mcap_reader import McapContents
+
+
+@dataclass(frozen=True)
+class TopicSummary:
+    key: str
+    schema: str
+    messages: int
+    first_time_ns: int
+    last_time_ns: int
+
+    @property
+    def duration_s(self) -> float:
+        return (self.last_time_ns - self.first_time_ns) / 1e9
+
+    @property
+    def rate_hz(self) -> float:
+        span = self.duration_s
+        return (self.messages - 1) / span if span > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class DeviceAccuracy:
+    device: str
+    ticks: int
+    motor_command_accuracy: float
+
+
+@dataclass(frozen=True)
+class RecordingInfo:
+    path: str
+    size_bytes: int
+    complete: bool
+    library: str
+    topics: tuple[TopicSummary, ...]
+    model_versions: dict[str, list[int]]
+    metadata: dict[str, dict[str, str]]
+    accuracy: tuple[DeviceAccuracy, ...] = field(default=())
+
+    @property
+    def duration_s(self) -> float:
+        if not self.topics:
+            return 0.0
+        first = min(t.first_time_ns for t in self.topics)
+        return (max(t.last_time_ns for t in self.topics) - first) / 1e9
+
+
+def summarise(contents: McapContents) -> RecordingInfo:
+    """Topic times are ``publish_time`` (sensor time where the message has one)."""
+    times: dict[str, list[int]] = {}
+    schemas: dict[str, str] = {}
+    for message in contents.messages:
+        times.setdefault(message.key, []).append(message.publish_time_ns)
+        schemas[message.key] = message.schema.__name__
+    topics = tuple(
+        TopicSummary(key, schemas[key], len(values), min(values), max(values))
+        for key, values in sorted(times.items())
+    )
+    header = contents.header
+    return RecordingInfo(
+        path=str(contents.path),
+        size_bytes=contents.size_bytes,
+        complete=contents.complete,
+        library=header.library if header is not None else "",
+        topics=topics,
+        model_versions=_model_versions(contents),
+        metadata={record.name: dict(record.metadata) for record in contents.metadata},
+        accuracy=tuple(_accuracies(contents)),
+    )
+
+
+def _model_versions(contents: McapContents) -> dict[str, list[int]]:
+    versions: dict[str, set[int]] = {}
+    for message in contents.messages:
+        if message.topic in ("intent", "model"):
+            decoded = message.decoded()
+            assert isinstance(decoded, IntentMessage | ModelAnnouncement)
+            versions.setdefault(message.device, set()).add(decoded.model_version)
+    return {device: sorted(found) for device, found in sorted(versions.items())}
+
+
+def _accuracies(contents: McapContents) -> Iterator[DeviceAccuracy]:
+    for device in contents.devices:
+        labels: list[LabelSample] = []
+        commands: dict[int, MotorCommandMessage] = {}
+        for message in contents.messages:
+            if message.device != device:
+                continue
+            if message.topic == "label":
+                label = message.decoded()
+                assert isinstance(label, LabelSample)
+                labels.append(label)
+            elif message.topic == "motor/command":
+                command = message.decoded()
+                assert isinstance(command, MotorCommandMessage)
+                if command.source == "classifier":
+                    commands.setdefault(command.seq, command)
+        if not labels or not commands:
+            continue
+        labels.sort(key=lambda m: m.sensor_time_ns)
+        label_times = np.array([m.sensor_time_ns for m in labels], dtype=np.int64)
+        ticks = sorted(commands)
+        command_times = np.array([commands[t].sensor_time_ns for t in ticks], dtype=np.int64)
+        at = np.maximum(np.searchsorted(label_times, command_times, side="right") - 1, 0)
+        truth = np.array([int(labels[i].intent) for i in at], dtype=np.int8)
+        predicted = np.array([int(commands[t].command) for t in ticks], dtype=np.int8)
+        yield DeviceAccuracy(device, len(ticks), motor_command_accuracy(predicted, truth))
+
+
+def format_info(info: RecordingInfo) -> str:
+    state = "finished" if info.complete else "NOT finished (repair it)"
+    lines = [
+        f"{info.path}: {info.size_bytes / 1e6:.2f} MB, {state}, written by {info.library}",
+        f"duration {info.duration_s:.2f} s (sensor time), {len(info.topics)} topics",
+        "",
+        f"{'topic':<34} {'schema':<20} {'messages':>9} {'rate/Hz':>8} {'span/s':>8}",
+    ]
+    lines.extend(
+        f"{t.key:<34} {t.schema:<20} {t.messages:>9} {t.rate_hz:>8.1f} {t.duration_s:>8.2f}"
+        for t in info.topics
+    )
+    if info.model_versions:
+        lines.append("")
+        for device, versions in info.model_versions.items():
+            shown = ", ".join(str(v) for v in versions)
+            lines.append(f"model versions of {device}: {shown}")
+    for accuracy in info.accuracy:
+        lines.append(
+            f"motor-command accuracy of {accuracy.device}: "
+            f"{accuracy.motor_command_accuracy:.4f} over {accuracy.ticks} ticks"
+        )
+    for name, data in info.metadata.items():
+        lines.append("")
+        lines.append(f"metadata {name}:")
+        lines.extend(f"  {key} = {value}" for key, value in sorted(data.items()))
+    return "\n".join(lines)
