@@ -39,7 +39,7 @@ logger = logging.getLogger(__name__)
 
 PROG = "orthosis replay"
 SERVICE = "replay"
-DEFAULT_LOCKSTEP_WINDOW = 32
+DEFAULT_LOCKSTEP_WINDOW = 8
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
