@@ -104,6 +104,8 @@ def read_mcap(path: Path, *, salvage: bool = False) -> McapContents:
             raise ForeignRecordingError(
                 f"{path} is not an MCAP file (it does not start with the MCAP magic bytes)"
             ) from None
+        except RecordingsError:  # foreign or newer: ours, and a ValueError (below) too
+            raise
         except EndOfFile:
             contents.damage = "the file ends before its footer: it was never finished"
         except _DAMAGE as error:

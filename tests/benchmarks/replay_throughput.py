@@ -83,6 +83,7 @@ def run_once(
     common = ["--connect", endpoint, "--mode", mode]
     if mode == "peer":
         common += ["--listen", "tcp/127.0.0.1:0"]
+    service_args = [*common, "--device", device]
     model_flag = ["--model", str(model)]
     children = {
         "standardiser": model_flag, "inference": [*model_flag, "--lockstep"],
@@ -92,17 +93,9 @@ def run_once(
         [
             ChildSpec(
                 name,
-                (
-                    sys.executable,
-                    "-m",
-                    f"orthosis_services.{name}",
-                    *common,
-                    "--device",
-                    device,
-                    *extra,
-                ),
+                (sys.executable, "-m", f"orthosis_services.{name}", *service_args, *extra),
                 state / f"{name}-{run}.log",
-            )  # fmt: skip
+            )
             for name, extra in children.items()
         ],
         policy=RestartPolicy(enabled=False),
