@@ -27,6 +27,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--device", dest="devices", action="append", metavar="ID",
         help="device to record, repeatable (env ORTHOSIS_RECORDER_DEVICES=d1,d2)",
     )  # fmt: skip
+    parser.add_argument(
+        "--key-expression", dest="key_expressions", action="append", metavar="KEYEXPR",
+        help="record only this (e.g. orthosis/d1/sensors/**), repeatable; default everything "
+        "of the devices",
+    )  # fmt: skip
     where = parser.add_mutually_exclusive_group()
     where.add_argument(
         "--output", type=Path, metavar="FILE", help="the MCAP file to write (never overwritten)"
@@ -42,6 +47,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--flush-interval-s", type=float, metavar="S",
         help="close the open chunk and flush the file at least this often (1)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rotate-size-bytes", type=int, metavar="N",
+        help="start a new file (<name>.part002.mcap, ...) once the current one holds N bytes",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rotate-duration-s", type=float, metavar="S",
+        help="start a new file once the current one is S seconds old",
     )  # fmt: skip
     parser.add_argument(
         "--compression", choices=["zstd", "lz4", "none"], help="chunk compression (zstd)"

@@ -108,6 +108,14 @@ class RecordingFile:
     def messages_written(self) -> int:
         return sum(self.message_counts.values())
 
+    @property
+    def bytes_written(self) -> int:
+        """Bytes handed to the file so far (the open chunk not included)."""
+        return self._stream.tell()
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        self._writer.add_metadata(name, dict(data))
+
     def write(
         self,
         key: str,

@@ -1,19 +1,19 @@
-"""The recorder: everything of its devices off the bus and into one MCAP file, never slowing
+"""The recorder: everything of its devices off the bus and into MCAP files, never slowing
 anyone down.
 
-Per device one subscriber on ``keys.everything(device)``; its pump thread only timestamps a
-sample (``log_time`` = wall-clock receive time) and puts it into a bounded queue without ever
-waiting — when the queue is full the sample is dropped and counted, so a slow disk costs
-the recording samples, never the control path its time. A writer thread of its own
-validates each payload against its topic's schema (unknown topics, malformed payloads and
-foreign devices are rejected, counted and reported, not written) and appends the wire bytes.
-On stop the subscribers go first, the queue is drained, and the file is finished.
+Per device one subscriber on ``keys.everything(device)`` (or one per ``key_expressions``
+filter); its pump thread only timestamps a sample (``log_time`` = wall-clock receive time)
+and puts it into a bounded queue without ever waiting — when the queue is full the sample is
+dropped and counted, so a slow disk costs the recording samples, never the control path its
+time. A writer thread of its own validates each payload against its topic's schema (unknown
+topics, malformed payloads and foreign devices are rejected, counted and reported, not
+written) and appends the wire bytes. On stop the subscribers go first, the queue is drained,
+and the file is finished (several files with rotation: see ``rotation``).
 """
 
 from __future__ import annotations
 
 import contextlib
-import datetime
 import logging
 import queue
 import socket
@@ -30,12 +30,8 @@ from orthosis.messages import Event, decode
 from orthosis_services.bus import EventPublisher, Presence, RejectionReporter, topic_of
 from orthosis_services.bus.channel_pump import ChannelPump
 from orthosis_services.bus.rejections import invalid_reason
-from orthosis_services.recorder.recording_file import (
-    LIBRARY,
-    RecorderError,
-    RecordingFile,
-    create_output,
-)
+from orthosis_services.recorder.recording_file import LIBRARY, RecorderError
+from orthosis_services.recorder.rotation import RotatingRecording
 from orthosis_services.recorder.settings import RecorderSettings
 from orthosis_services.recorder.topic_schemas import schema_of_topic
 
@@ -79,7 +75,7 @@ class _Writer(threading.Thread):
 
     def __init__(
         self,
-        recording: RecordingFile,
+        recording: RotatingRecording,
         inbound: queue.Queue[_Sample | None],
         drops: _DropCounter,
         reporter: RejectionReporter,
@@ -156,6 +152,7 @@ class _Writer(threading.Thread):
         self._recording.write(
             key,
             schema,
+            message,
             payload,
             log_time_ns=sample.log_time_ns,
             # Sensor time where the message has one (config and override have none).
@@ -200,26 +197,20 @@ class Recorder:
     def serve(self, stop: threading.Event) -> None:
         settings = self._settings
         started_ns = self._wall_clock_ns()
-        path, stream = create_output(
-            output=settings.output,
-            directory=settings.directory,
-            devices=settings.devices,
-            started=datetime.datetime.fromtimestamp(started_ns / 1e9, datetime.UTC),
-        )
-        self.path = str(path)
-        recording = RecordingFile(
-            path,
-            stream,
-            chunk_size_bytes=settings.chunk_size_bytes,
-            compression=settings.compression,
-            metadata={
+        recording = RotatingRecording(
+            settings,
+            {
                 "devices": ",".join(settings.devices),
-                "key_expressions": ",".join(keys.everything(d) for d in settings.devices),
+                "key_expressions": ",".join(settings.subscriptions()),
                 "software": LIBRARY,
                 "host": socket.gethostname(),
                 "started_wall_time_ns": str(started_ns),
             },
+            devices=settings.devices,
+            wall_clock_ns=self._wall_clock_ns,
         )
+        path = recording.path
+        self.path = str(path)
         publish_event = EventPublisher(self._session)
         reporter = RejectionReporter(
             SERVICE, publish_event, min_interval_s=settings.event_interval_s
@@ -230,8 +221,8 @@ class Recorder:
         writer.start()
         try:
             with contextlib.ExitStack() as stack:
-                for device in settings.devices:
-                    pump = self._subscribe(device, inbound, drops)
+                for key_expression in settings.subscriptions():
+                    pump = self._subscribe(key_expression, inbound, drops)
                     stack.callback(pump.close)
                 stack.enter_context(Presence(self._session, SERVICE, settings.devices))
                 logger.info("recording %s to %s", ", ".join(settings.devices), path)
@@ -249,7 +240,7 @@ class Recorder:
 
     def _close(
         self,
-        recording: RecordingFile,
+        recording: RotatingRecording,
         writer: _Writer,
         reporter: RejectionReporter,
         drops: _DropCounter,
@@ -258,25 +249,29 @@ class Recorder:
         stats = {
             "messages_written": recording.messages_written,
             "channels": len(recording.message_counts),
+            "files": len(recording.paths),
             "dropped_queue_full": drops.total,
             "rejected": reporter.counter.total(),
             "missing_by_seq": writer.missing_by_seq,
         }
         if writer.error is not None or writer.is_alive():
             recording.abandon()
-            logger.error("%s left unfinished (salvage it by streaming it)", recording.path)
+            logger.error(
+                "%s left unfinished: salvage it with orthosis recording repair", recording.path
+            )
             return stats
         metadata = {name: str(value) for name, value in stats.items()}
         metadata["finished_wall_time_ns"] = str(self._wall_clock_ns())
         recording.finish(metadata)
         logger.info(
-            "finished %s: %d messages on %d channels; %d dropped, %d rejected, %d missing by seq",
+            "finished %s: %d messages on %d channels in %d file(s); %d dropped, %d rejected, "
+            "%d missing by seq",
             recording.path, *stats.values(),
         )  # fmt: skip
         return stats
 
     def _subscribe(
-        self, device: str, inbound: queue.Queue[_Sample | None], drops: _DropCounter
+        self, key_expression: str, inbound: queue.Queue[_Sample | None], drops: _DropCounter
     ) -> ChannelPump:
         clock = self._wall_clock_ns
 
@@ -290,9 +285,9 @@ class Recorder:
                 drops.add(key)  # never wait: a stalled pump would stall Zenoh's reception
 
         subscriber = self._session.declare_subscriber(
-            keys.everything(device), zenoh.handlers.FifoChannel(_CHANNEL_CAPACITY)
+            key_expression, zenoh.handlers.FifoChannel(_CHANNEL_CAPACITY)
         )
-        return ChannelPump(subscriber, enqueue, name=f"recorder pump {device}")
+        return ChannelPump(subscriber, enqueue, name=f"recorder pump {key_expression}")
 
     def _announce(
         self,

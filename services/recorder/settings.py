@@ -4,12 +4,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from orthosis_services.bus.device_settings import DeviceIds
+from orthosis import keys
+from orthosis_services.bus.device_settings import DeviceIds, split_comma_list
 
 Compression = Literal["zstd", "lz4", "none"]
 
@@ -24,6 +25,9 @@ class RecorderSettings(BaseSettings):
     )
 
     devices: DeviceIds
+    # A filter instead of everything of the devices, e.g. "orthosis/d1/sensors/**"; the
+    # devices still name the presence tokens and the file.
+    key_expressions: Annotated[list[str], NoDecode] = Field(default_factory=list)
     output: Path | None = Field(None, description="the MCAP file to write (never overwritten)")
     directory: Path | None = Field(
         None, description="write <devices>_<UTC time>.mcap into this directory instead"
@@ -35,6 +39,9 @@ class RecorderSettings(BaseSettings):
     # OS at least this often.
     flush_interval_s: float = Field(1.0, gt=0.0, le=60.0)
     compression: Compression = "zstd"
+    # Rotation: a new, separately finished file once the current one is this big or old.
+    rotate_size_bytes: int | None = Field(None, ge=64 * 1024)
+    rotate_duration_s: float | None = Field(None, gt=0.0)
     queue_capacity: int = Field(
         16_384, ge=16, description="messages buffered between reception and the writer"
     )
@@ -43,6 +50,23 @@ class RecorderSettings(BaseSettings):
         1.0, gt=0.0, description="at most one rejection/drop event per device, topic and reason"
     )
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+
+    @field_validator("key_expressions", mode="before")
+    @classmethod
+    def _split(cls, value: Any) -> Any:
+        return split_comma_list(value)
+
+    @field_validator("key_expressions")
+    @classmethod
+    def _under_root(cls, value: list[str]) -> list[str]:
+        for expression in value:
+            if not expression.startswith(f"{keys.ROOT}/"):
+                raise ValueError(f"key expression {expression!r} is not under {keys.ROOT}/")
+        return value
+
+    def subscriptions(self) -> list[str]:
+        """What to subscribe to: the filter, or everything of each device."""
+        return self.key_expressions or [keys.everything(d) for d in self.devices]
 
     @model_validator(mode="after")
     def _one_destination(self) -> RecorderSettings:

@@ -45,6 +45,7 @@ from orthosis.messages import (
 from orthosis_services.bus import topic_of
 from orthosis_services.recorder.topic_schemas import JSON_SCHEMA_DIALECT, TOPIC_SCHEMAS
 from tests.integration.conftest import Collector, StartService
+from tests.mcap_doctor import assert_doctor_passes
 
 MS = 1_000_000
 CHUNK_SIZE_BYTES = 16 * 1024  # small, so that even this short recording spans several chunks
@@ -219,6 +220,7 @@ def test_a_session_of_two_devices_is_recorded_channel_by_channel(
     files = sorted((tmp_path / "recordings").glob("*.mcap"))
     assert [f.name.split("_")[0] for f in files] == ["d1+d2"]
     summary, messages, metadata = read_recording(files[0])
+    assert_doctor_passes(files[0])
 
     # Exactly what was published, per channel and in order; the recorder's own events besides.
     recorded: dict[str, list[Message]] = {}
