@@ -16,7 +16,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orthosis.errors import InvalidInputError
-from orthosis.evaluation import load_recording
 from orthosis.feature_assembler import FeatureAssembler
 from orthosis.features import FeatureSpec
 from orthosis.messages import (
@@ -160,4 +159,8 @@ def load_any_recording(source: str | os.PathLike[str]) -> Recording:
     ``orthosis.evaluation.load_recording`` knows (lab CSV, data-set folders, selectors)."""
     if is_mcap_source(source):
         return load_mcap_recording(source)
+    # Imported here: the evaluator pulls in scipy.stats (~5 s of start-up without bytecode
+    # caches), which the replay, a user of this module, never needs.
+    from orthosis.evaluation import load_recording  # noqa: PLC0415
+
     return load_recording(os.fspath(source))

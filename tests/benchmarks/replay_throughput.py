@@ -51,6 +51,8 @@ class LastCommand:
 
     def __init__(self, session: zenoh.Session, device: str, last_tick: int) -> None:
         self.commands: dict[int, int] = {}
+        self.first_s: float | None = None  # monotonic arrival of the first command
+        self.last_s = 0.0
         self.done = threading.Event()
         self._last_tick = last_tick
         self._subscriber = session.declare_subscriber(keys.motor_command(device), self._on)
@@ -58,8 +60,12 @@ class LastCommand:
     def _on(self, sample: zenoh.Sample) -> None:
         message = decode(MotorCommandMessage, sample.payload.to_bytes())
         if message.source == "classifier":
+            now = time.monotonic()
+            if self.first_s is None:
+                self.first_s = now
             self.commands.setdefault(message.seq, int(message.command))
-            if message.seq >= self._last_tick:
+            if message.seq >= self._last_tick and not self.done.is_set():
+                self.last_s = now
                 self.done.set()
 
     def close(self) -> None:
@@ -73,8 +79,15 @@ def process_cpu_s(pid: int) -> float:
 
 
 def run_once(
-    state: Path, recording: Path, model: Path, window: int, ticks: int, mode: str, run: int
-) -> tuple[float, dict[int, int], dict[str, float]]:
+    state: Path,
+    recording: Path,
+    model: Path,
+    window: int,
+    ticks: int,
+    mode: str,
+    run: int,
+    profile: Path | None = None,
+) -> tuple[float, float, dict[int, int], dict[str, float]]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = zenoh.open(
         make_zenoh_config(BusSettings(mode="router", listen=[endpoint], connect=[]))
@@ -111,7 +124,9 @@ def run_once(
             started = time.monotonic()
             replay = subprocess.run(
                 [
-                    sys.executable, "-m", "orthosis_services.replay", str(recording),
+                    sys.executable,
+                    *([] if profile is None else ["-m", "cProfile", "-o", f"{profile}.{window}"]),
+                    "-m", "orthosis_services.replay", str(recording),
                     "--map", f"{DEVICE}={device}", "--pacing", "lockstep",
                     "--lockstep-window", str(window), "--no-progress", *common,
                 ],
@@ -130,7 +145,9 @@ def run_once(
         router.close()  # type: ignore[no-untyped-call]
     if set(codes.values()) != {0}:
         raise RuntimeError(f"a service exited badly: {codes}")
-    return elapsed, listener.commands, cpu
+    assert listener.first_s is not None
+    steady = listener.last_s - listener.first_s  # first to last command: start-up excluded
+    return elapsed, steady, listener.commands, cpu
 
 
 def _children_cpu_s() -> float:
@@ -144,6 +161,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=120.0, help="recording length (120)")
     parser.add_argument("--windows", type=int, nargs="+", default=[1, 8])
     parser.add_argument("--mode", choices=["peer", "client"], default="peer")
+    parser.add_argument(
+        "--profile-replay", type=Path, metavar="PREFIX",
+        help="run the replay under cProfile, writing PREFIX.<window>",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     if not (LAB / "jx_00.csv").is_file():
         print(f"real data not present: {LAB}", file=sys.stderr)
@@ -177,16 +198,19 @@ def main(argv: list[str] | None = None) -> int:
         )
         results: dict[int, float] = {}
         for run, window in enumerate(args.windows):
-            elapsed, commands, cpu = run_once(
-                state, recording, state / "model.json", window, ticks, args.mode, run
-            )
+            elapsed, steady, commands, cpu = run_once(
+                state, recording, state / "model.json", window, ticks, args.mode, run,
+                args.profile_replay,
+            )  # fmt: skip
             live = np.array([commands.get(t, -1) for t in range(ticks)], dtype=np.int8)
             missing = int(np.sum(live == -1))
             differ = int(np.sum((live != -1) & (live != offline.commands)))
-            results[window] = elapsed
+            results[window] = steady
             print(
-                f"lockstep window {window:3d}: {elapsed:7.2f} s = {ticks / elapsed:6.0f} ticks/s "
-                f"= {duration_s / elapsed:5.1f}x real time; ticks without a classifier command "
+                f"lockstep window {window:3d}: first to last command {steady:6.2f} s = "
+                f"{(ticks - 1) / steady:5.0f} ticks/s = {duration_s / steady:5.1f}x real time; "
+                f"with the replay's start-up {elapsed:6.2f} s = {duration_s / elapsed:5.1f}x; "
+                f"ticks without a classifier command "
                 f"{missing}, differing from offline {differ}; load average now "
                 f"{os.getloadavg()[0]:.2f}"
             )
@@ -195,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         baseline = results.get(1)
         if baseline is not None:
             for window, elapsed in results.items():
-                print(f"ratio window {window} / window 1 throughput: {baseline / elapsed:.2f}x")
+                print(f"steady throughput, window {window} / window 1: {baseline / elapsed:.2f}x")
     return 0
 
 
