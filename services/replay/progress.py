@@ -32,7 +32,7 @@ class ReplayProgress:
             TextColumn("[bold]{task.description}"),
             BarColumn(),
             MofNCompleteColumn(),
-            TextColumn("ticks  {task.fields[rate]:>7.0f}/s  {task.fields[speed]:>6.1f}x real time"),
+            TextColumn("EMG samples {task.fields[rate]:>7.0f}/s {task.fields[speed]:>6.1f}x real time"),
             TimeElapsedColumn(),
             TextColumn("ETA"),
             TimeRemainingColumn(),
