@@ -44,6 +44,7 @@ LAB = (
     Path(__file__).resolve().parents[2].parent / "shared" / "data" / "roam-orthosis" / "2022_12_14"
 )
 DEVICE = "lab1"
+WATCHDOG_MS = 1000
 
 
 class LastCommand:
@@ -100,7 +101,10 @@ def run_once(
     model_flag = ["--model", str(model)]
     children = {
         "standardiser": model_flag, "inference": [*model_flag, "--lockstep"],
-        "oracle": model_flag, "motor_bridge": ["--model-version", "0"],
+        "oracle": model_flag,
+        # A replay's intents lag its features by up to the window, and a starved process can
+        # stall for longer than the live 100 ms: a watchdog that only guards against a hang.
+        "motor_bridge": ["--model-version", "0", "--watchdog-timeout-ms", str(WATCHDOG_MS)],
     }  # fmt: skip
     group = ProcessGroup(
         [
@@ -159,7 +163,7 @@ def _children_cpu_s() -> float:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=120.0, help="recording length (120)")
-    parser.add_argument("--windows", type=int, nargs="+", default=[1, 8])
+    parser.add_argument("--windows", type=int, nargs="+", default=[1, 8, 32])
     parser.add_argument("--mode", choices=["peer", "client"], default="peer")
     parser.add_argument(
         "--profile-replay", type=Path, metavar="PREFIX",

@@ -68,7 +68,12 @@ def test_lockstep_replay_of_a_recording_equals_the_offline_evaluation(
     recorder = start_service(
         "recorder", "recorder", [REPLAYED_AS], *device, "--output", str(recorded)
     )
-    start_service("motor_bridge", "motor_bridge", [REPLAYED_AS], *device, "--model-version", "0")
+    # The bridge's wall-clock rules (an intent waiting 100 ms is stale) would turn a starved
+    # process on a busy test machine into missing commands: a replay's watchdog is looser.
+    start_service(
+        "motor_bridge", "motor_bridge", [REPLAYED_AS], *device, "--model-version", "0",
+        "--watchdog-timeout-ms", "1000",
+    )  # fmt: skip
     start_service("oracle", "oracle", [REPLAYED_AS], *device, *model_flag)
     start_service("inference", "inference", [REPLAYED_AS], *device, *model_flag, "--lockstep")
     standardiser = start_service(
