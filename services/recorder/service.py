@@ -205,6 +205,13 @@ class Recorder:
                 "software": LIBRARY,
                 "host": socket.gethostname(),
                 "started_wall_time_ns": str(started_ns),
+                # How the file was written: chunking (the loss window), compression, rotation.
+                "recorder_settings": settings.model_dump_json(
+                    include={
+                        "chunk_size_bytes", "flush_interval_s", "compression",
+                        "rotate_size_bytes", "rotate_duration_s", "queue_capacity",
+                    }
+                ),  # fmt: skip
             },
             devices=settings.devices,
             wall_clock_ns=self._wall_clock_ns,

@@ -112,8 +112,9 @@ def read_mcap(path: Path, *, salvage: bool = False) -> McapContents:
             contents.damage = f"corrupt data after byte {contents.bytes_read}: {error!r}"
     if contents.header is None:
         raise ForeignRecordingError(f"{path} is not an MCAP file (no header record)")
-    if not contents.channels and contents.damage is None:
-        library = contents.header.library or "an unknown writer"
+    library = contents.header.library or "an unknown writer"
+    if not contents.channels and contents.damage is None and not library.startswith("orthosis"):
+        # Ours may be empty (a rotated part of a quiet stretch); someone else's is foreign.
         raise ForeignRecordingError(f"{path} holds no channels at all (written by {library})")
     if contents.damage is not None and not salvage:
         raise DamagedRecordingError(

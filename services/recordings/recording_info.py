@@ -9,18 +9,29 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from orthosis.messages import IntentMessage, LabelSample, ModelAnnouncement, MotorCommandMessage
+from orthosis.messages import (
+    IntentMessage,
+    LabelSample,
+    Message,
+    ModelAnnouncement,
+    MotorCommandMessage,
+    SensorMessage,
+)
 from orthosis.metrics import motor_command_accuracy
 from orthosis_services.recordings.mcap_reader import McapContents
 
 
 @dataclass(frozen=True)
 class TopicSummary:
+    """Times are sensor times (``publish_time``) where the topic's messages carry one, else
+    receive times (``log_time``): ``sensor_time`` says which."""
+
     key: str
     schema: str
     messages: int
     first_time_ns: int
     last_time_ns: int
+    sensor_time: bool = True
 
     @property
     def duration_s(self) -> float:
@@ -52,21 +63,32 @@ class RecordingInfo:
 
     @property
     def duration_s(self) -> float:
-        if not self.topics:
+        """Sensor time from the first to the last message of the sensor-timed topics."""
+        timed = [t for t in self.topics if t.sensor_time]
+        if not timed:
             return 0.0
-        first = min(t.first_time_ns for t in self.topics)
-        return (max(t.last_time_ns for t in self.topics) - first) / 1e9
+        first = min(t.first_time_ns for t in timed)
+        return (max(t.last_time_ns for t in timed) - first) / 1e9
 
 
 def summarise(contents: McapContents) -> RecordingInfo:
-    """Topic times are ``publish_time`` (sensor time where the message has one)."""
     times: dict[str, list[int]] = {}
-    schemas: dict[str, str] = {}
+    schemas: dict[str, type[Message]] = {}
     for message in contents.messages:
-        times.setdefault(message.key, []).append(message.publish_time_ns)
-        schemas[message.key] = message.schema.__name__
+        timed = _sensor_timed(message.schema)
+        times.setdefault(message.key, []).append(
+            message.publish_time_ns if timed else message.log_time_ns
+        )
+        schemas[message.key] = message.schema
     topics = tuple(
-        TopicSummary(key, schemas[key], len(values), min(values), max(values))
+        TopicSummary(
+            key,
+            schemas[key].__name__,
+            len(values),
+            min(values),
+            max(values),
+            sensor_time=_sensor_timed(schemas[key]),
+        )
         for key, values in sorted(times.items())
     )
     header = contents.header
@@ -80,6 +102,11 @@ def summarise(contents: McapContents) -> RecordingInfo:
         metadata={record.name: dict(record.metadata) for record in contents.metadata},
         accuracy=tuple(_accuracies(contents)),
     )
+
+
+def _sensor_timed(schema: type[Message]) -> bool:
+    """Messages whose ``publish_time`` the recorder set to their sensor time, always."""
+    return issubclass(schema, SensorMessage | ModelAnnouncement)
 
 
 def _model_versions(contents: McapContents) -> dict[str, list[int]]:
@@ -130,6 +157,7 @@ def format_info(info: RecordingInfo) -> str:
     ]
     lines.extend(
         f"{t.key:<34} {t.schema:<20} {t.messages:>9} {t.rate_hz:>8.1f} {t.duration_s:>8.2f}"
+        + ("" if t.sensor_time else "  (receive time)")
         for t in info.topics
     )
     if info.model_versions:
