@@ -39,6 +39,10 @@ logger = logging.getLogger(__name__)
 
 SERVICE = "recorder"
 _CHANNEL_CAPACITY = 4096
+_DESCRIBED_SETTINGS = {
+    "chunk_size_bytes", "flush_interval_s", "compression", "rotate_size_bytes",
+    "rotate_duration_s", "queue_capacity", "key_expressions",
+}  # fmt: skip
 _STOP_POLL_S = 0.2
 # A full queue of 16 k samples takes well under a second to write; a minute means a hung disk.
 _WRITER_JOIN_TIMEOUT_S = 60.0
@@ -206,12 +210,7 @@ class Recorder:
                 "host": socket.gethostname(),
                 "started_wall_time_ns": str(started_ns),
                 # How the file was written: chunking (the loss window), compression, rotation.
-                "recorder_settings": settings.model_dump_json(
-                    include={
-                        "chunk_size_bytes", "flush_interval_s", "compression",
-                        "rotate_size_bytes", "rotate_duration_s", "queue_capacity",
-                    }
-                ),  # fmt: skip
+                "recorder_settings": settings.model_dump_json(include=_DESCRIBED_SETTINGS),
             },
             devices=settings.devices,
             wall_clock_ns=self._wall_clock_ns,
