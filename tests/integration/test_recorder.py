@@ -285,6 +285,7 @@ def test_sigint_finishes_an_empty_recording(start_service: StartService, tmp_pat
     recorder.process.send_signal(signal.SIGINT)
     assert recorder.stop() == 0, recorder.log()
     summary, messages, metadata = read_recording(output)
+    assert_doctor_passes(output)
     # Only its own "recording_started" event, which it hears on the bus like any other.
     assert [topic for topic, _ in messages] in ([], [keys.events("d1")])
     assert summary.statistics is not None
