@@ -39,7 +39,7 @@ from orthosis_services.bus import (
     TypedPublisher,
     wait_for_presence,
 )
-from orthosis_services.gateway.pacing import AsapPacer, LockstepGate, RealtimePacer, completed_tick
+from orthosis_services.gateway.pacing import AsapPacer, LockstepGate, RealtimePacer
 from orthosis_services.gateway.settings import GatewaySettings
 from orthosis_services.gateway.simulated_source import CueFollowingSource
 from orthosis_services.gateway.sources import (
@@ -134,7 +134,11 @@ class DeviceStreamer:
             )
         if settings.pacing == "lockstep" and not source.live:
             self._inbox = Inbox(session, self.reporter, sequence=_AnySeq())
-            self._gate = LockstepGate(self._inbox.dispatch, settings.lockstep_timeout_s)
+            self._gate = LockstepGate(
+                self._inbox.dispatch,
+                settings.lockstep_timeout_s,
+                window=settings.lockstep_window,
+            )
             gate = self._gate
             self._inbox.subscribe(
                 keys.motor_command(device),
@@ -182,7 +186,7 @@ class DeviceStreamer:
                     self._cue_inbox.dispatch(0.0)
                 self.reporter.flush()
                 if self._gate is not None and self._gate.needs_wait(reading.sensor_time_ns):
-                    outcome = self._lockstep(completed_tick(reading.sensor_time_ns), stop)
+                    outcome = self._lockstep(self._gate.awaited_tick(reading.sensor_time_ns), stop)
                     if outcome != "running":
                         return outcome
         if stop.is_set():

@@ -47,6 +47,7 @@ from orthosis.messages import (
 from orthosis_services.bus import topic_of
 from orthosis_services.recorder.topic_schemas import JSON_SCHEMA_DIALECT, TOPIC_SCHEMAS
 from tests.integration.conftest import Collector, StartService
+from tests.mcap_doctor import assert_doctor_passes
 
 MS = 1_000_000
 CHUNK_SIZE_BYTES = 16 * 1024  # small, so that even this short recording spans several chunks
@@ -230,6 +231,7 @@ def test_a_session_of_two_devices_is_recorded_channel_by_channel(
     files = sorted((tmp_path / "recordings").glob("*.mcap"))
     assert [f.name.split("_")[0] for f in files] == ["d1+d2"]
     summary, messages, metadata = read_recording(files[0])
+    assert_doctor_passes(files[0])
 
     # Exactly what was published, per channel and in order; the recorder's own events besides.
     recorded: dict[str, list[Message]] = {}
@@ -294,6 +296,7 @@ def test_sigint_finishes_an_empty_recording(start_service: StartService, tmp_pat
     recorder.process.send_signal(signal.SIGINT)
     assert recorder.stop() == 0, recorder.log()
     summary, messages, metadata = read_recording(output)
+    assert_doctor_passes(output)
     # Only its own "recording_started" event, which it hears on the bus like any other.
     assert [topic for topic, _ in messages] in ([], [keys.events("d1")])
     assert summary.statistics is not None
