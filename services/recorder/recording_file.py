@@ -13,9 +13,9 @@ from mcap.writer import CompressionType, Writer
 
 import orthosis
 from orthosis.messages import Message
+from orthosis.topic_schemas import json_schema_bytes, schema_name
 from orthosis_services.bus import ServiceError
 from orthosis_services.recorder.settings import Compression
-from orthosis_services.recorder.topic_schemas import json_schema_bytes, schema_name
 
 PROFILE = ""  # no well-known profile fits: JSON messages with jsonschema schemas
 LIBRARY = f"orthosis-recorder {orthosis.__version__}"

@@ -27,13 +27,13 @@ import zenoh
 from orthosis import keys
 from orthosis.errors import InvalidInputError
 from orthosis.messages import Event, decode
+from orthosis.topic_schemas import schema_of_topic
 from orthosis_services.bus import EventPublisher, Presence, RejectionReporter, topic_of
 from orthosis_services.bus.channel_pump import ChannelPump
 from orthosis_services.bus.rejections import invalid_reason
 from orthosis_services.recorder.recording_file import LIBRARY, RecorderError
 from orthosis_services.recorder.rotation import RotatingRecording
 from orthosis_services.recorder.settings import RecorderSettings
-from orthosis_services.recorder.topic_schemas import schema_of_topic
 
 logger = logging.getLogger(__name__)
 

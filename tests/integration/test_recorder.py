@@ -44,8 +44,8 @@ from orthosis.messages import (
     decode,
     encode,
 )
+from orthosis.topic_schemas import JSON_SCHEMA_DIALECT, TOPIC_SCHEMAS
 from orthosis_services.bus import topic_of
-from orthosis_services.recorder.topic_schemas import JSON_SCHEMA_DIALECT, TOPIC_SCHEMAS
 from tests.integration.conftest import Collector, StartService
 from tests.mcap_doctor import assert_doctor_passes
 
