@@ -1,4 +1,5 @@
-"""``orthosis evaluate``: train the paper's methods on recordings and print Table II's numbers."""
+"""``orthosis evaluate``: train the paper's methods and ours (aligned-dssm) on recordings and
+print Table II's numbers."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from orthosis.evaluation import (
     load_recording,
     summarise,
 )
-from orthosis.methods import METHODS, parse_method
+from orthosis.methods import METHODS, OUR_METHODS, parse_method
 from orthosis.model_file import Method, load_model
 
 DATA_ROOT = Path(__file__).resolve().parents[2].parent / "shared" / "data"
@@ -95,19 +96,30 @@ def parse_thresholds(text: str) -> Thresholds:
 def format_table(rows: list[EvaluationRow]) -> str:
     recordings = list(dict.fromkeys(row.recording for row in rows))
     summaries = {s.method: s for s in summarise(rows)}
-    header = ["method", *recordings, "mean ± std", "p (dssm-partial >)", "updates"]
+    header = [
+        "method",
+        *recordings,
+        "mean ± std",
+        "p (dssm-partial >)",
+        "p (> dssm-partial)",
+        "updates",
+        "re-alignments",
+    ]
     lines = [header]
     for method in dict.fromkeys(row.method for row in rows):
         cells = {row.recording: row for row in rows if row.method == method}
         summary = summaries[method]
         p = summary.p_value_vs_reference
+        p_over = summary.p_value_over_reference
         lines.append(
             [
-                method,
+                method + (" (ours)" if method in OUR_METHODS else ""),
                 *(f"{cells[r].motor_command_accuracy:.3f}" for r in recordings),
                 f"{summary.mean:.3f} ± {summary.std:.3f}",
                 "—" if math.isnan(p) else f"{p:.3g}",
+                "—" if math.isnan(p_over) else f"{p_over:.3g}",
                 str(sum(cells[r].oracle_updates for r in recordings)),
+                str(sum(len(cells[r].realignments) for r in recordings)),
             ]
         )
     widths = [max(len(line[c]) for line in lines) for c in range(len(header))]
@@ -189,21 +201,35 @@ def write_json(path: Path, rows: list[EvaluationRow], header: dict[str, object])
         "results": [
             {
                 "method": row.method,
+                "origin": "ours" if row.method in OUR_METHODS else "paper",
                 "recording": row.recording,
                 "motor_command_accuracy": row.motor_command_accuracy,
                 "oracle_updates": row.oracle_updates,
                 "ticks": row.ticks,
+                "realignments": [
+                    {
+                        "tick": event.tick,
+                        "previous_shift": event.previous_shift,
+                        "shift": event.shift,
+                        "evidence_nats": event.evidence_nats,
+                    }
+                    for event in row.realignments
+                ],
             }
             for row in rows
         ],
         "summary": [
             {
                 "method": s.method,
+                "origin": "ours" if s.method in OUR_METHODS else "paper",
                 "mean": s.mean,
                 "std": s.std,
                 "p_value_vs_dssm_partial": None
                 if math.isnan(s.p_value_vs_reference)
                 else s.p_value_vs_reference,
+                "p_value_over_dssm_partial": None
+                if math.isnan(s.p_value_over_reference)
+                else s.p_value_over_reference,
             }
             for s in summarise(rows)
         ],

@@ -11,10 +11,11 @@ from pathlib import Path
 import numpy as np
 
 from orthosis.algorithm_config import Thresholds
+from orthosis.armband_alignment import Realignment, align_stream
 from orthosis.batch import StreamResult, run_stream
 from orthosis.datasets.recording_source import load_source
 from orthosis.errors import InvalidInputError
-from orthosis.methods import METHODS, train
+from orthosis.methods import METHODS, OUR_METHODS, train
 from orthosis.metrics import motor_command_accuracy, rank_sum_greater
 from orthosis.model_file import Method, Model
 from orthosis.recording import Recording
@@ -29,6 +30,7 @@ class EvaluationRow:
     motor_command_accuracy: float
     oracle_updates: int
     ticks: int
+    realignments: tuple[Realignment, ...] = ()
 
 
 def load_recording(source: str | Path) -> Recording:
@@ -58,11 +60,28 @@ def align_to_model(model: Model, recording: Recording) -> Recording:
 def run_model(
     model: Model, recording: Recording, thresholds: Thresholds | None = None
 ) -> StreamResult:
+    return run_model_aligned(model, recording, thresholds)[0]
+
+
+def run_model_aligned(
+    model: Model, recording: Recording, thresholds: Thresholds | None = None
+) -> tuple[StreamResult, tuple[Realignment, ...]]:
+    """``run_model`` plus the armband re-alignments aligned-dssm made (none for the others).
+
+    The re-alignment reads only the features, never the ensemble's outputs, so the shift
+    schedule is decided first, causally, and the ensemble then runs on the aligned stream —
+    exactly what the per-tick engine does tick by tick."""
     aligned = align_to_model(model, recording)
     config = model.document.algorithm
     if thresholds is not None:
         config = config.model_copy(update={"thresholds": thresholds})
-    return run_stream(model.ensemble, config, model.standardiser.transform(aligned.features))
+    features = model.standardiser.transform(aligned.features)
+    alignment = model.alignment
+    document = model.document.alignment
+    if alignment is None or document is None:
+        return run_stream(model.ensemble, config, features), ()
+    stream = align_stream(alignment, document.settings, features, document.shift)
+    return run_stream(model.ensemble, config, stream.features), stream.realignments
 
 
 def evaluate(
@@ -95,7 +114,7 @@ def evaluate_model(
     for test in tests:
         if test.labels is None:
             raise InvalidInputError(f"test recording {test.name!r} has no labels")
-        result = run_model(model, test, thresholds)
+        result, realignments = run_model_aligned(model, test, thresholds)
         rows.append(
             EvaluationRow(
                 method=model.document.method,
@@ -103,6 +122,7 @@ def evaluate_model(
                 motor_command_accuracy=motor_command_accuracy(result.commands, test.labels),
                 oracle_updates=result.oracle_updates,
                 ticks=test.n_ticks,
+                realignments=realignments,
             )
         )
     return rows
@@ -114,10 +134,13 @@ class MethodSummary:
     mean: float
     std: float
     p_value_vs_reference: float  # NaN for the reference itself or when undefined
+    # One-sided rank-sum p of "method > dssm-partial" (our methods; NaN for the paper's).
+    p_value_over_reference: float = math.nan
 
 
 def summarise(rows: Sequence[EvaluationRow]) -> list[MethodSummary]:
-    """Mean ± sample std per method, and the one-sided rank-sum p of dssm-partial > method."""
+    """Mean ± sample std per method, the one-sided rank-sum p of dssm-partial > method, and
+    for our methods also the p of method > dssm-partial."""
     by_method: dict[Method, list[float]] = {}
     for row in rows:
         by_method.setdefault(row.method, []).append(row.motor_command_accuracy)
@@ -126,5 +149,8 @@ def summarise(rows: Sequence[EvaluationRow]) -> list[MethodSummary]:
     for method, values in by_method.items():
         std = statistics.stdev(values) if len(values) > 1 else 0.0
         p = math.nan if method == REFERENCE_METHOD else rank_sum_greater(reference, values)
-        summaries.append(MethodSummary(method, float(np.mean(values)), std, p))
+        over = (
+            rank_sum_greater(values, reference) if method in OUR_METHODS and reference else math.nan
+        )
+        summaries.append(MethodSummary(method, float(np.mean(values)), std, p, over))
     return summaries

@@ -1,4 +1,5 @@
-"""Training of the paper's four methods (Sec. VI-B) from a labelled recording."""
+"""Training of the paper's four methods (Sec. VI-B) and of ours, aligned-dssm (DSSM-partial
+behind an unsupervised armband re-alignment), from a labelled recording."""
 
 from __future__ import annotations
 
@@ -6,16 +7,22 @@ from collections.abc import Sequence
 from typing import get_args
 
 import numpy as np
+from numpy.typing import NDArray
 
 from orthosis.algorithm_config import AlgorithmConfig
+from orthosis.armband_alignment import AlignmentSettings, fit_alignment_model
 from orthosis.ensemble import fit_ensemble, random_subsets
 from orthosis.errors import InvalidInputError
-from orthosis.model_file import Method, Model, build_model
-from orthosis.recording import Recording
+from orthosis.intents import N_CLASSES
+from orthosis.model_file import AlignmentDocument, Method, Model, alignment_document, build_model
+from orthosis.recording import EMG_FEATURE_NAMES, Recording
 from orthosis.standardisation import Standardiser
 
 METHODS: tuple[Method, ...] = get_args(Method)
 SUPERVISED_EMG: tuple[Method, ...] = ("se-full", "se-partial")
+ADAPTIVE: tuple[Method, ...] = ("dssm-partial", "aligned-dssm")
+PAPER_METHODS: tuple[Method, ...] = METHODS[:4]
+OUR_METHODS: tuple[Method, ...] = ("aligned-dssm",)
 
 
 def parse_method(name: str) -> Method:
@@ -32,12 +39,14 @@ def train(
     seed: int = 0,
     subsets: Sequence[Sequence[int]] | None = None,
     algorithm: AlgorithmConfig | None = None,
+    alignment: AlignmentSettings | None = None,
 ) -> Model:
     """Fit standardisation and the method's ensemble on a labelled ``recording``.
 
-    se-*: one learner on the EMG features. sm-/dssm-partial: η and subsets drawn from
-    ``seed`` (so both get the same initial ensemble for the same seed), or ``subsets`` as
-    given; dssm-partial adapts, the others stay static.
+    se-*: one learner on the EMG features. sm-/dssm-partial and aligned-dssm: η and subsets
+    drawn from ``seed`` (so all three get the same initial ensemble for the same seed), or
+    ``subsets`` as given; dssm-partial and aligned-dssm adapt, the others stay static.
+    aligned-dssm also fits the armband re-alignment (``alignment`` settings, or defaults).
     """
     if recording.labels is None:
         raise InvalidInputError(f"recording {recording.name!r} has no labels to train on")
@@ -59,6 +68,31 @@ def train(
         feature_names=recording.feature_names,
         standardiser=standardiser,
         ensemble=ensemble,
-        algorithm=base.model_copy(update={"adapt": method == "dssm-partial"}),
+        algorithm=base.model_copy(update={"adapt": method in ADAPTIVE}),
         training={"recording": recording.name, "ticks": recording.n_ticks, "seed": seed},
+        alignment=None
+        if method != "aligned-dssm"
+        else fit_alignment(recording, standardiser, features, alignment or AlignmentSettings()),
     )
+
+
+def fit_alignment(
+    recording: Recording,
+    standardiser: Standardiser,
+    standardised: NDArray[np.float64],
+    settings: AlignmentSettings,
+) -> AlignmentDocument:
+    """The calibration's activation model on its eight EMG channels, in electrode order."""
+    missing = [name for name in EMG_FEATURE_NAMES if name not in recording.feature_names]
+    if missing:
+        raise InvalidInputError(
+            f"aligned-dssm needs all eight EMG channels; recording {recording.name!r} lacks "
+            f"{missing}"
+        )
+    assert recording.labels is not None  # checked by train
+    columns = tuple(recording.feature_names.index(name) for name in EMG_FEATURE_NAMES)
+    model = fit_alignment_model(
+        standardised, recording.labels, columns, standardiser.mean, standardiser.scale, settings
+    )
+    counts = [int(np.count_nonzero(recording.labels == c)) for c in range(N_CLASSES)]
+    return alignment_document(model, counts, settings)

@@ -12,6 +12,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from orthosis.algorithm_config import AlgorithmConfig
+from orthosis.armband_alignment import EMG_CHANNELS, AlignmentModel, AlignmentSettings
 from orthosis.ensemble import Ensemble
 from orthosis.errors import ModelFormatError
 from orthosis.intents import N_CLASSES
@@ -20,9 +21,13 @@ from orthosis.recording import ALL_FEATURE_NAMES
 from orthosis.standardisation import Standardiser
 
 MODEL_FORMAT: Literal["orthosis-model"] = "orthosis-model"
+# Version 2 adds the optional ``alignment`` block (method aligned-dssm); every version-1
+# document is still read, and a model without alignment is still written as version 1.
 MODEL_FORMAT_VERSION: Literal[1] = 1
+ALIGNED_FORMAT_VERSION: Literal[2] = 2
+READABLE_FORMAT_VERSIONS = (MODEL_FORMAT_VERSION, ALIGNED_FORMAT_VERSION)
 
-Method = Literal["se-full", "se-partial", "sm-partial", "dssm-partial"]
+Method = Literal["se-full", "se-partial", "sm-partial", "dssm-partial", "aligned-dssm"]
 
 
 class LearnerDocument(BaseModel):
@@ -54,13 +59,71 @@ class StandardiserDocument(BaseModel):
     scale: list[float]
 
 
+class AlignmentDocument(BaseModel):
+    """The armband re-alignment of aligned-dssm: the calibration's activation model on the
+    standardised EMG channels, the detector settings, and the shift in force (its live state:
+    a snapshot restores the armband's estimated rotation)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    settings: AlignmentSettings = AlignmentSettings()
+    emg_columns: list[int] = Field(min_length=EMG_CHANNELS, max_length=EMG_CHANNELS)
+    means: list[list[float]]
+    class_counts: list[int]
+    precision: list[list[float]]
+    floor: float
+    shift: int = Field(0, ge=0, lt=EMG_CHANNELS, description="electrodes turned back, in force")
+    realignments: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _shapes(self) -> AlignmentDocument:
+        if len(self.means) != N_CLASSES or any(len(row) != EMG_CHANNELS for row in self.means):
+            raise ValueError(f"alignment means must be {N_CLASSES} x {EMG_CHANNELS}")
+        if len(self.class_counts) != N_CLASSES or min(self.class_counts) < 0:
+            raise ValueError(f"alignment class_counts must be {N_CLASSES} non-negative counts")
+        if sum(self.class_counts) == 0:
+            raise ValueError("alignment class_counts are all zero")
+        if len(self.precision) != EMG_CHANNELS or any(
+            len(row) != EMG_CHANNELS for row in self.precision
+        ):
+            raise ValueError(f"alignment precision must be {EMG_CHANNELS} x {EMG_CHANNELS}")
+        return self
+
+    def to_model(self, standardiser: Standardiser) -> AlignmentModel:
+        counts = np.array(self.class_counts, dtype=np.float64)
+        with np.errstate(divide="ignore"):
+            log_priors = np.log(counts / counts.sum())
+        return AlignmentModel(
+            means=np.array(self.means, dtype=np.float64),
+            precision=np.array(self.precision, dtype=np.float64),
+            log_priors=log_priors,
+            floor=self.floor,
+            emg_columns=tuple(self.emg_columns),
+            mean=np.asarray(standardiser.mean),
+            scale=np.asarray(standardiser.scale),
+        )
+
+
+def alignment_document(
+    model: AlignmentModel, class_counts: list[int], settings: AlignmentSettings
+) -> AlignmentDocument:
+    return AlignmentDocument(
+        settings=settings,
+        emg_columns=list(model.emg_columns),
+        means=model.means.tolist(),
+        class_counts=class_counts,
+        precision=model.precision.tolist(),
+        floor=model.floor,
+    )
+
+
 class ModelDocument(BaseModel):
     """What ``orthosis train -o model.json`` writes and every service loads."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     format: Literal["orthosis-model"] = MODEL_FORMAT
-    format_version: Literal[1] = MODEL_FORMAT_VERSION
+    format_version: Literal[1, 2] = MODEL_FORMAT_VERSION
     method: Method
     model_version: int = Field(0, ge=0)
     oracle_updates: int = Field(0, ge=0)
@@ -69,10 +132,18 @@ class ModelDocument(BaseModel):
     learners: list[LearnerDocument] = Field(min_length=1)
     algorithm: AlgorithmConfig = AlgorithmConfig()
     training: dict[str, Any] = Field(default_factory=dict)
+    alignment: AlignmentDocument | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> ModelDocument:
         d = len(self.feature_names)
+        if (self.method == "aligned-dssm") != (self.alignment is not None):
+            raise ValueError("an alignment block goes with method aligned-dssm, and only with it")
+        if self.alignment is not None:
+            if self.format_version < ALIGNED_FORMAT_VERSION:
+                raise ValueError(f"alignment needs format_version {ALIGNED_FORMAT_VERSION}")
+            if min(self.alignment.emg_columns) < 0 or max(self.alignment.emg_columns) >= d:
+                raise ValueError(f"alignment emg_columns must lie in 0..{d - 1}")
         unknown = [name for name in self.feature_names if name not in ALL_FEATURE_NAMES]
         if unknown:
             raise ValueError(f"unknown feature names {unknown}")
@@ -129,6 +200,33 @@ class Model:
     def version(self) -> int:
         return self.document.model_version
 
+    @property
+    def alignment(self) -> AlignmentModel | None:
+        """The armband re-alignment model (aligned-dssm), None for the paper's methods."""
+        document = self.document.alignment
+        return None if document is None else document.to_model(self.standardiser)
+
+    @property
+    def alignment_shift(self) -> int:
+        """Electrodes the features are turned back by before the ensemble (0: as calibrated)."""
+        document = self.document.alignment
+        return 0 if document is None else document.shift
+
+    def with_update(
+        self, ensemble: Ensemble, *, oracle_updates: int, shift: int, realignments: int
+    ) -> Model:
+        """The next model version after an oracle update and/or a re-alignment."""
+        update: dict[str, Any] = {
+            "learners": ensemble_to_documents(ensemble),
+            "model_version": self.document.model_version + 1,
+            "oracle_updates": oracle_updates,
+        }
+        if self.document.alignment is not None:
+            update["alignment"] = self.document.alignment.model_copy(
+                update={"shift": shift, "realignments": realignments}
+            )
+        return Model(self.document.model_copy(update=update))
+
     def with_ensemble(self, ensemble: Ensemble, *, oracle_updates: int) -> Model:
         """The next model version after an oracle update."""
         return Model(
@@ -153,9 +251,12 @@ def build_model(
     ensemble: Ensemble,
     algorithm: AlgorithmConfig,
     training: dict[str, Any],
+    alignment: AlignmentDocument | None = None,
 ) -> Model:
     return Model(
         ModelDocument(
+            format_version=MODEL_FORMAT_VERSION if alignment is None else ALIGNED_FORMAT_VERSION,
+            alignment=alignment,
             method=method,
             feature_names=list(feature_names),
             standardiser=StandardiserDocument(
@@ -172,10 +273,10 @@ def model_from_dict(data: dict[str, Any]) -> Model:
     """Validate a parsed JSON model document; raise ``ModelFormatError`` naming the fault."""
     if data.get("format") != MODEL_FORMAT:
         raise ModelFormatError(f"not an orthosis model (format {data.get('format')!r})")
-    if data.get("format_version") != MODEL_FORMAT_VERSION:
+    if data.get("format_version") not in READABLE_FORMAT_VERSIONS:
         raise ModelFormatError(
             f"model format version {data.get('format_version')!r} is not supported "
-            f"(this software reads version {MODEL_FORMAT_VERSION})"
+            f"(this software reads versions {', '.join(map(str, READABLE_FORMAT_VERSIONS))})"
         )
     try:
         return Model(ModelDocument.model_validate(data))

@@ -52,26 +52,35 @@ def test_lab_evaluation_prints_the_table_and_writes_json(tmp_path: Path) -> None
     result = orthosis("evaluate", "--train", lab("jx_02_short"), "--test", *tests, "--json", out)
     assert result.returncode == 0, result.stderr
     assert "se-full skipped" in result.stdout
-    for method in ("se-partial", "sm-partial", "dssm-partial"):
+    for method in ("se-partial", "sm-partial", "dssm-partial", "aligned-dssm (ours)"):
         assert method in result.stdout
     document = json.loads(out.read_text())
     rows = document["results"]
     assert {(r["method"], r["recording"]) for r in rows} == {
         (m, t)
-        for m in ("se-partial", "sm-partial", "dssm-partial")
+        for m in ("se-partial", "sm-partial", "dssm-partial", "aligned-dssm")
         for t in ("jx_00", "jx_01", "jx_30", "jx_60")
     }
     for row in rows:
         assert 0.0 <= row["motor_command_accuracy"] <= 1.0
         assert isinstance(row["oracle_updates"], int)
-        if row["method"] != "dssm-partial":
+        assert row["origin"] == ("ours" if row["method"] == "aligned-dssm" else "paper")
+        if row["method"] not in ("dssm-partial", "aligned-dssm"):
             assert row["oracle_updates"] == 0
+            assert row["realignments"] == []
     # The unrotated sessions are far easier than the rotated ones, for every method.
     by = {(r["method"], r["recording"]): r["motor_command_accuracy"] for r in rows}
     for method in ("se-partial", "sm-partial", "dssm-partial"):
         assert min(by[method, "jx_00"], by[method, "jx_01"]) > max(
             by[method, "jx_30"], by[method, "jx_60"]
         )
+    # Ours re-aligns the rotated sessions (and only turns them, never the calibration order
+    # for good) and then beats the paper's reference there.
+    shifts = {r["recording"]: r["realignments"] for r in rows if r["method"] == "aligned-dssm"}
+    for rotated in ("jx_30", "jx_60"):
+        assert shifts[rotated]
+        assert shifts[rotated][-1]["shift"] != 0
+        assert by["aligned-dssm", rotated] > by["dssm-partial", rotated] + 0.2
 
 
 @pytest.mark.data

@@ -1,0 +1,243 @@
+"""Unsupervised armband re-alignment (our method beyond the paper): detect that the EMG
+armband sits rotated by whole electrodes relative to calibration, from unlabelled data, and
+undo the rotation before the ensemble sees the features.
+
+The calibration recording fits a three-class Gaussian model with a shared covariance on the
+standardised EMG channels (the generative model behind LDA). Every ``block_ticks`` ticks the
+block's features are scored under that model for each of the 8 circular channel shifts
+relative to the shift in force; a CUSUM of the per-tick log-likelihood ratios, less an
+allowance per tick, triggers a re-alignment when one shift beats the current one by
+``threshold_nats``. Only whole-electrode shifts are candidates: a permutation preserves
+volume, so likelihoods of different candidates are comparable, and interpolating between
+electrodes blurs the activation pattern the classifier was trained on (docs/results.md).
+
+Everything here is element-wise or acts on whole blocks of identical shape, so the streaming
+twin (``ArmbandAligner.step``) and the batch function (``align_stream``) agree bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.special import logsumexp
+
+from orthosis.errors import InvalidInputError
+from orthosis.intents import N_CLASSES
+
+Array = NDArray[np.float64]
+EMG_CHANNELS = 8
+
+
+class AlignmentSettings(BaseModel):
+    """Detector constants; how they were chosen is in docs/results.md (calibration only)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    block_ticks: int = Field(50, ge=1, le=100_000, description="ticks scored together")
+    floor_quantile: float = Field(
+        0.05, gt=0.0, lt=1.0, description="per-tick log-likelihood floor, as a calibration quantile"
+    )
+    allowance_nats: float = Field(
+        2.0, ge=0.0, description="per-tick advantage a shift must exceed to gather evidence"
+    )
+    threshold_nats: float = Field(200.0, gt=0.0, description="CUSUM level that re-aligns")
+    covariance_ridge: float = Field(1e-3, ge=0.0, description="ridge on the shared covariance")
+
+
+@dataclass(frozen=True, eq=False)
+class AlignmentModel:
+    """The calibration's activation model on standardised EMG: ``means`` (3, 8),
+    ``precision`` (8, 8), ``log_priors`` (3,); ``floor`` the per-tick log-likelihood floor;
+    ``emg_columns`` (8,) the EMG features' indices in the feature vector, electrode order;
+    ``mean``/``scale`` (d,) the model's standardiser (to move between electrodes)."""
+
+    means: Array
+    precision: Array
+    log_priors: Array
+    floor: float
+    emg_columns: tuple[int, ...]
+    mean: Array
+    scale: Array
+
+
+def fit_alignment_model(
+    standardised: Array,
+    labels: NDArray[np.integer],
+    emg_columns: tuple[int, ...],
+    mean: Array,
+    scale: Array,
+    settings: AlignmentSettings,
+) -> AlignmentModel:
+    """Fit on the calibration's standardised features (n, d) and labels (n,)."""
+    if len(emg_columns) != EMG_CHANNELS:
+        raise InvalidInputError(
+            f"armband alignment needs the {EMG_CHANNELS} EMG channels, the model has "
+            f"{len(emg_columns)}"
+        )
+    emg = standardised[:, list(emg_columns)]
+    present = [c for c in range(N_CLASSES) if np.any(labels == c)]
+    if len(present) < 2:
+        raise InvalidInputError("armband alignment needs at least two classes in calibration")
+    means = np.zeros((N_CLASSES, EMG_CHANNELS))
+    counts = np.zeros(N_CLASSES)
+    for c in present:
+        means[c] = emg[labels == c].mean(axis=0)
+        counts[c] = np.count_nonzero(labels == c)
+    residual = emg - means[np.asarray(labels, dtype=np.int64)]
+    covariance = residual.T @ residual / emg.shape[0]
+    covariance += settings.covariance_ridge * np.eye(EMG_CHANNELS)
+    with np.errstate(divide="ignore"):
+        log_priors = np.log(counts / counts.sum())
+    model = AlignmentModel(
+        means=means,
+        precision=np.linalg.inv(covariance),
+        log_priors=log_priors,
+        floor=-np.inf,
+        emg_columns=tuple(int(i) for i in emg_columns),
+        mean=np.asarray(mean, dtype=np.float64),
+        scale=np.asarray(scale, dtype=np.float64),
+    )
+    floor = float(np.quantile(log_likelihood(model, emg), settings.floor_quantile))
+    return AlignmentModel(
+        model.means, model.precision, log_priors, floor, model.emg_columns, model.mean, model.scale
+    )
+
+
+def log_likelihood(model: AlignmentModel, emg: Array) -> Array:
+    """Mixture log-density (up to a constant) of standardised EMG rows (n, 8) → (n,)."""
+    centred = emg[:, None, :] - model.means[None, :, :]  # (n, 3, 8)
+    quadratic = np.einsum("nki,ij,nkj->nk", centred, model.precision, centred)
+    result: Array = logsumexp(model.log_priors[None, :] - 0.5 * quadratic, axis=1)
+    return result
+
+
+def shift_emg(model: AlignmentModel, features: Array, shift: int) -> Array:
+    """Standardised features (..., d) as if the armband were turned back by ``shift``
+    electrodes: electrode c reads what electrode (c − shift) mod 8 saw. Shift 0 returns the
+    input unchanged (so a method that never re-aligns equals DSSM-partial bit for bit)."""
+    if shift % EMG_CHANNELS == 0:
+        return features
+    columns = list(model.emg_columns)
+    raw = features[..., columns] * model.scale[columns] + model.mean[columns]
+    moved = np.roll(raw, shift, axis=-1)
+    result = np.array(features, dtype=np.float64, copy=True)
+    result[..., columns] = (moved - model.mean[columns]) / model.scale[columns]
+    return result
+
+
+def block_evidence(model: AlignmentModel, block: Array) -> Array:
+    """Summed floored log-likelihood (8,) of a block of aligned features (m, d) for each
+    further shift 0..7 relative to the one already applied."""
+    columns = list(model.emg_columns)
+    totals = np.empty(EMG_CHANNELS)
+    for shift in range(EMG_CHANNELS):
+        emg = shift_emg(model, block, shift)[:, columns]
+        totals[shift] = float(np.sum(np.maximum(log_likelihood(model, emg), model.floor)))
+    return totals
+
+
+@dataclass(frozen=True)
+class Realignment:
+    """The detector moved the shift in force from ``previous_shift`` to ``shift`` after tick
+    ``tick``, on ``evidence_nats`` of CUSUM evidence."""
+
+    tick: int
+    previous_shift: int
+    shift: int
+    evidence_nats: float
+
+
+class ArmbandAligner:
+    """Per-tick state: the shift in force, the CUSUM per relative shift, the block so far."""
+
+    def __init__(self, model: AlignmentModel, settings: AlignmentSettings, shift: int = 0) -> None:
+        self.model = model
+        self.settings = settings
+        self.shift = shift % EMG_CHANNELS
+        self.cusum = np.zeros(EMG_CHANNELS)
+        self.block: list[Array] = []
+        self.tick = 0
+
+    def align(self, features: Array) -> Array:
+        """Standardised features (d,) or (m, d) under the shift in force."""
+        return shift_emg(self.model, features, self.shift)
+
+    def observe(self, aligned: Array) -> Realignment | None:
+        """Take one tick's aligned features (d,); at the end of a block, update the CUSUM and
+        return the re-alignment it triggers (in force from the next tick), if any."""
+        self.block.append(np.array(aligned, dtype=np.float64))
+        tick = self.tick
+        self.tick += 1
+        if len(self.block) < self.settings.block_ticks:
+            return None
+        evidence = block_evidence(self.model, np.array(self.block))
+        self.block = []
+        return self.accumulate(evidence, tick)
+
+    def accumulate(self, evidence: Array, tick: int) -> Realignment | None:
+        """Fold one block's evidence (8,) into the CUSUM; re-align past the threshold."""
+        allowance = self.settings.allowance_nats * self.settings.block_ticks
+        self.cusum = np.maximum(0.0, self.cusum + (evidence - evidence[0]) - allowance)
+        self.cusum[0] = 0.0
+        best = int(np.argmax(self.cusum))
+        if self.cusum[best] <= self.settings.threshold_nats:
+            return None
+        event = Realignment(
+            tick=tick,
+            previous_shift=self.shift,
+            shift=(self.shift + best) % EMG_CHANNELS,
+            evidence_nats=float(self.cusum[best]),
+        )
+        self.shift = event.shift
+        self.cusum = np.zeros(EMG_CHANNELS)
+        return event
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "shift": self.shift,
+            "cusum": self.cusum.tolist(),
+            "block": [row.tolist() for row in self.block],
+            "tick": self.tick,
+        }
+
+    def restore(self, data: dict[str, Any]) -> None:
+        self.shift = int(data["shift"]) % EMG_CHANNELS
+        self.cusum = np.array(data["cusum"], dtype=np.float64)
+        self.block = [np.array(row, dtype=np.float64) for row in data["block"]]
+        self.tick = int(data["tick"])
+
+
+@dataclass(frozen=True)
+class AlignedStream:
+    """``features`` (n, d) as the ensemble sees them; ``shifts`` (n,) the shift in force at
+    each tick; ``realignments`` in order."""
+
+    features: Array
+    shifts: NDArray[np.int64]
+    realignments: tuple[Realignment, ...]
+
+
+def align_stream(
+    model: AlignmentModel, settings: AlignmentSettings, standardised: Array, shift: int = 0
+) -> AlignedStream:
+    """The batch twin of ``ArmbandAligner``: whole blocks of standardised features (n, d)."""
+    n = standardised.shape[0]
+    aligner = ArmbandAligner(model, settings, shift)
+    out = np.empty_like(standardised, dtype=np.float64)
+    shifts = np.empty(n, dtype=np.int64)
+    events: list[Realignment] = []
+    size = settings.block_ticks
+    for start in range(0, n, size):
+        stop = min(n, start + size)
+        out[start:stop] = aligner.align(standardised[start:stop])
+        shifts[start:stop] = aligner.shift
+        if stop - start < size:
+            break  # an incomplete last block is never scored, as in the per-tick engine
+        event = aligner.accumulate(block_evidence(model, out[start:stop]), stop - 1)
+        if event is not None:
+            events.append(event)
+    return AlignedStream(out, shifts, tuple(events))
