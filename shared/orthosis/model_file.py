@@ -12,7 +12,12 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from orthosis.algorithm_config import AlgorithmConfig
-from orthosis.armband_alignment import EMG_CHANNELS, AlignmentModel, AlignmentSettings
+from orthosis.armband_alignment import (
+    EMG_CHANNELS,
+    AlignmentModel,
+    AlignmentSettings,
+    ArmbandAligner,
+)
 from orthosis.ensemble import Ensemble
 from orthosis.errors import ModelFormatError
 from orthosis.intents import N_CLASSES
@@ -211,6 +216,15 @@ class Model:
         """Electrodes the features are turned back by before the ensemble (0: as calibrated)."""
         document = self.document.alignment
         return 0 if document is None else document.shift
+
+    def new_aligner(self) -> ArmbandAligner | None:
+        """A fresh re-alignment detector at the model's shift in force (None: not aligned-dssm)."""
+        document = self.document.alignment
+        if document is None:
+            return None
+        return ArmbandAligner(
+            document.to_model(self.standardiser), document.settings, document.shift
+        )
 
     def with_update(
         self, ensemble: Ensemble, *, oracle_updates: int, shift: int, realignments: int

@@ -3,7 +3,8 @@ serialisable state. The live services run it; ``batch`` is its vectorised twin.
 
 ``InferenceState`` is what the inference service holds (median-filter history, previous
 intent and command); ``OracleState`` is what the oracle / updater holds (per-learner buffers).
-``DeviceStream`` composes both exactly as the paper runs them in one loop.
+``DeviceStream`` composes both exactly as the paper runs them in one loop, behind the armband
+re-alignment of aligned-dssm when it is given one.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orthosis.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.armband_alignment import ArmbandAligner, Realignment
 from orthosis.ensemble import (
     NO_LABEL,
     Ensemble,
@@ -213,14 +215,25 @@ class OracleState:
 
 
 class DeviceStream:
-    """Inference plus oracle for one device, in one process: the reference per-sample engine."""
+    """Inference plus oracle for one device, in one process: the reference per-sample engine.
 
-    def __init__(self, ensemble: Ensemble, config: AlgorithmConfig) -> None:
+    With an ``aligner`` (aligned-dssm) each tick's standardised features are first turned by
+    the shift in force; the ensemble and the oracle see the turned features, and the aligner
+    scores them too, so a re-alignment takes effect from the next tick — as a model update.
+    """
+
+    def __init__(
+        self, ensemble: Ensemble, config: AlgorithmConfig, aligner: ArmbandAligner | None = None
+    ) -> None:
         self.config = config
         self.inference = InferenceState(ensemble, config)
         self.oracle = OracleState(ensemble.size)
+        self.aligner = aligner
+        self.realignments: list[Realignment] = []
 
     def step(self, features: Array) -> TickOutput:
+        if self.aligner is not None:
+            features = self.aligner.align(features)
         output = self.inference.step(features, self.config)
         if self.config.adapt:
             updated = self.oracle.observe(
@@ -232,15 +245,34 @@ class DeviceStream:
             )
             if updated is not None:
                 self.inference.adopt(updated)
+        if self.aligner is not None:
+            realignment = self.aligner.observe(features)
+            if realignment is not None:
+                self.realignments.append(realignment)
         return output
 
     def to_dict(self) -> dict[str, Any]:
-        return {"inference": self.inference.to_dict(), "oracle": self.oracle.to_dict()}
+        state = {"inference": self.inference.to_dict(), "oracle": self.oracle.to_dict()}
+        if self.aligner is not None:
+            state["aligner"] = self.aligner.to_dict()
+        return state
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], config: AlgorithmConfig) -> DeviceStream:
+    def from_dict(
+        cls, data: dict[str, Any], config: AlgorithmConfig, aligner: ArmbandAligner | None = None
+    ) -> DeviceStream:
+        """Restore; ``aligner`` (its model and settings) is given by the caller, its state
+        comes from ``data``."""
         inference = InferenceState.from_dict(data["inference"], config)
-        stream = cls(inference.ensemble, config)
+        if (aligner is None) != ("aligner" not in data):
+            raise InvalidInputError(
+                "stream state and restore disagree on the armband aligner: state "
+                f"{'has' if 'aligner' in data else 'lacks'} one, "
+                f"{'none' if aligner is None else 'one'} given"
+            )
+        stream = cls(inference.ensemble, config, aligner)
         stream.inference = inference
         stream.oracle = OracleState.from_dict(data["oracle"])
+        if aligner is not None:
+            aligner.restore(data["aligner"])
         return stream

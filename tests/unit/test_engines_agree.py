@@ -10,10 +10,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from orthosis.algorithm_config import AlgorithmConfig, OracleSettings, Thresholds
+from orthosis.armband_alignment import (
+    AlignmentModel,
+    AlignmentSettings,
+    ArmbandAligner,
+    align_stream,
+    fit_alignment_model,
+)
 from orthosis.batch import run_stream
+from orthosis.ensemble import Ensemble, fit_ensemble, random_subsets
+from orthosis.standardisation import Standardiser
 from orthosis.streaming import DeviceStream
 
-from .stream_fixtures import subject_and_ensemble
+from .stream_fixtures import SyntheticSubject, subject_and_ensemble
 
 
 def run_per_sample(stream: DeviceStream, features: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -95,3 +104,104 @@ def test_restore_mid_stream_continues_identically(split: int) -> None:
     for whole, a, b in zip(expected, head, tail, strict=True):
         np.testing.assert_array_equal(whole, np.concatenate([a, b], axis=-1))
     assert resumed.oracle.oracle_updates == reference.oracle.oracle_updates
+
+
+# --- aligned-dssm: the armband re-alignment in front of the ensemble -------------------------
+
+
+def rotated_stream(
+    seed: int, n: int, rotation: int, rotate_at: float, settings: AlignmentSettings
+) -> tuple[Ensemble, AlignmentModel, np.ndarray]:
+    """A subject whose first 8 features are the EMG channels; from ``rotate_at`` · n on the
+    armband sits turned by ``rotation`` electrodes. Returns the ensemble and alignment model
+    fitted on unturned calibration data, and the standardised test stream."""
+    rng = np.random.default_rng(seed)
+    subject = SyntheticSubject.draw(rng)
+    calibration, labels = subject.stream(rng, 600, drift_scale=0.0)
+    while np.unique(labels).size < 3:  # a calibration shows every intent
+        calibration, labels = subject.stream(rng, 600, drift_scale=0.0)
+    raw_calibration = calibration * 3.0 + 10.0  # not already standard: exercise the scales
+    standardiser = Standardiser.fit(raw_calibration)
+    standardised = standardiser.transform(raw_calibration)
+    ensemble = fit_ensemble(standardised, labels, random_subsets(11, rng))
+    alignment = fit_alignment_model(
+        standardised, labels, tuple(range(8)), standardiser.mean, standardiser.scale, settings
+    )
+    raw, _ = subject.stream(rng, n, drift_scale=0.3)
+    raw = raw * 3.0 + 10.0
+    start = int(rotate_at * n)
+    raw[start:, :8] = np.roll(raw[start:, :8], rotation, axis=1)
+    return ensemble, alignment, standardiser.transform(raw)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 2500),
+    block_ticks=st.sampled_from([1, 7, 50]),
+    threshold=st.sampled_from([5.0, 50.0, 200.0]),
+    rotation=st.integers(0, 7),
+    rotate_at=st.floats(0.0, 1.0),
+    initial_shift=st.integers(0, 7),
+    pool_size=st.sampled_from([7, 200]),
+    chunk_ticks=st.sampled_from([1, 64, 4096]),
+)
+def test_aligned_streaming_equals_batch(
+    seed: int,
+    n: int,
+    block_ticks: int,
+    threshold: float,
+    rotation: int,
+    rotate_at: float,
+    initial_shift: int,
+    pool_size: int,
+    chunk_ticks: int,
+) -> None:
+    alignment_settings = AlignmentSettings(block_ticks=block_ticks, threshold_nats=threshold)
+    ensemble, alignment, features = rotated_stream(seed, n, rotation, rotate_at, alignment_settings)
+    config = AlgorithmConfig(oracle=OracleSettings(pool_size=pool_size, unconfident_entropy=0.3))
+    aligned = align_stream(alignment, alignment_settings, features, initial_shift)
+    batch = run_stream(ensemble, config, aligned.features, chunk_ticks=chunk_ticks)
+    aligner = ArmbandAligner(alignment, alignment_settings, initial_shift)
+    stream = DeviceStream(ensemble, config, aligner)
+    intents, commands, combined, entropies = run_per_sample(stream, features)
+    np.testing.assert_array_equal(intents, batch.intents)
+    np.testing.assert_array_equal(commands, batch.commands)
+    np.testing.assert_array_equal(combined, batch.ensemble)
+    np.testing.assert_array_equal(entropies, batch.entropies)
+    assert stream.oracle.oracle_updates == batch.oracle_updates
+    assert tuple(stream.realignments) == aligned.realignments
+
+
+def test_the_aligner_finds_the_rotation_and_never_fires_without_one() -> None:
+    """Guards the equality test against passing with no re-alignment at all, and checks the
+    estimate: turning the armband by r electrodes is undone by a shift of −r."""
+    alignment_settings = AlignmentSettings()
+    for rotation in range(8):
+        _, alignment, features = rotated_stream(3, 3000, rotation, 0.3, alignment_settings)
+        aligned = align_stream(alignment, alignment_settings, features)
+        if rotation == 0:
+            assert aligned.realignments == ()
+        else:
+            assert aligned.realignments, f"rotation {rotation} not detected"
+            assert aligned.realignments[-1].shift == (-rotation) % 8
+            assert aligned.realignments[0].tick >= 900  # not before the armband turned
+
+
+@pytest.mark.parametrize("split", [1, 49, 50, 951, 1999])
+def test_aligned_restore_mid_stream_continues_identically(split: int) -> None:
+    alignment_settings = AlignmentSettings(threshold_nats=50.0)
+    ensemble, alignment, features = rotated_stream(5, 2000, 3, 0.25, alignment_settings)
+    config = AlgorithmConfig(oracle=OracleSettings(pool_size=50))
+    reference = DeviceStream(ensemble, config, ArmbandAligner(alignment, alignment_settings))
+    expected = run_per_sample(reference, features)
+    assert reference.realignments
+
+    first = DeviceStream(ensemble, config, ArmbandAligner(alignment, alignment_settings))
+    head = run_per_sample(first, features[:split])
+    saved = json.loads(json.dumps(first.to_dict()))
+    resumed = DeviceStream.from_dict(saved, config, ArmbandAligner(alignment, alignment_settings))
+    tail = run_per_sample(resumed, features[split:])
+    for whole, a, b in zip(expected, head, tail, strict=True):
+        np.testing.assert_array_equal(whole, np.concatenate([a, b], axis=-1))
+    assert first.realignments + resumed.realignments == reference.realignments
