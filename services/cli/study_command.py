@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from orthosis.errors import OrthosisError
+from orthosis.methods import OUR_METHODS
 from orthosis.real_data_study import (
     DATASETS,
     REFERENCES,
@@ -24,7 +25,14 @@ from orthosis.real_data_study import (
 )
 
 DATA_ROOT = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-METHOD_ORDER = ("se-full", "se-partial", "sm-partial", "dssm-partial", *REFERENCES)
+METHOD_ORDER = (
+    "se-full",
+    "se-partial",
+    "sm-partial",
+    "dssm-partial",
+    "aligned-dssm",
+    *REFERENCES,
+)
 PROTOCOL_TITLES = {
     "lab-short": "Lab recordings, calibrated on jx_02_short (se-full skipped: no larger "
     "labelled portion outside the tests)",
@@ -164,7 +172,14 @@ def _table(header: Sequence[str], body: Sequence[Sequence[str]]) -> list[str]:
 
 def _session_table(rows: Sequence[StudyRow]) -> list[str]:
     methods = _methods(rows)
-    header = ["subject", "session", *methods, "dssm updates", "dssm recall open / close"]
+    header = [
+        "subject",
+        "session",
+        *methods,
+        "dssm updates",
+        "dssm recall open / close",
+        "aligned re-alignments",
+    ]
     body = []
     for key in dict.fromkeys((row.subject, row.session) for row in rows):
         cells = {row.method: row for row in rows if (row.subject, row.session) == key}
@@ -175,6 +190,7 @@ def _session_table(rows: Sequence[StudyRow]) -> list[str]:
                 *(f"{cells[m].accuracy:.3f}" if m in cells else "—" for m in methods),
                 f"{dssm.oracle_updates:.1f}",
                 f"{dssm.intent_recall[1]:.2f} / {dssm.intent_recall[2]:.2f}",
+                f"{cells['aligned-dssm'].realignments:.1f}" if "aligned-dssm" in cells else "—",
             ]
         )
     return _table(header, body)
@@ -187,13 +203,27 @@ def _summary_table(summaries: Sequence[Summary]) -> list[str]:
             s.method,
             f"{s.mean:.3f} ± {s.std:.3f}",
             f"{s.second_half_mean:.3f}",
-            "—" if math.isnan(s.p_value_vs_reference) else f"{s.p_value_vs_reference:.3g}",
+            _p(s.p_value_vs_reference),
+            _p(s.p_value_over_reference),
+            _p(s.p_paired_over_reference),
             str(s.count),
         ]
         for s in sorted(summaries, key=lambda s: order.get(s.method, len(order)))
     ]
-    header = ["method", "mean ± std", "2nd-half mean", "p (dssm-partial >)", "n"]
+    header = [
+        "method",
+        "mean ± std",
+        "2nd-half mean",
+        "p (dssm-partial >)",
+        "p (> dssm-partial)",
+        "paired p (> dssm-partial)",
+        "n",
+    ]
     return _table(header, body)
+
+
+def _p(value: float) -> str:
+    return "—" if math.isnan(value) else f"{value:.3g}"
 
 
 def _grouped_table(rows: Sequence[StudyRow], field: str, groups: Sequence[str]) -> list[str]:
@@ -219,9 +249,16 @@ def json_document(result: StudyResult) -> dict[str, object]:
             protocol: [
                 {
                     **dataclasses.asdict(s),
+                    "origin": "ours" if s.method in OUR_METHODS else "paper",
                     "p_value_vs_reference": None
                     if math.isnan(s.p_value_vs_reference)
                     else s.p_value_vs_reference,
+                    "p_value_over_reference": None
+                    if math.isnan(s.p_value_over_reference)
+                    else s.p_value_over_reference,
+                    "p_paired_over_reference": None
+                    if math.isnan(s.p_paired_over_reference)
+                    else s.p_paired_over_reference,
                 }
                 for s in summarise_rows([row for row in result.rows if row.protocol == protocol])
             ]

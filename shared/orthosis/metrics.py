@@ -34,3 +34,14 @@ def rank_sum_greater(ours: Sequence[float], theirs: Sequence[float]) -> float:
     if len(set(ours) | set(theirs)) == 1:
         return float("nan")
     return float(stats.mannwhitneyu(ours, theirs, alternative="greater").pvalue)
+
+
+def signed_rank_greater(ours: Sequence[float], theirs: Sequence[float]) -> float:
+    """One-sided Wilcoxon signed-rank p-value for 'ours is greater' on paired results (the
+    same test recordings); zero differences are dropped. NaN when no pair differs."""
+    if len(ours) != len(theirs):
+        raise ValueError(f"paired test needs equal lengths, got {len(ours)} and {len(theirs)}")
+    differences = np.asarray(ours, dtype=np.float64) - np.asarray(theirs, dtype=np.float64)
+    if not np.any(differences != 0.0):
+        return float("nan")
+    return float(stats.wilcoxon(differences, alternative="greater", zero_method="wilcox").pvalue)

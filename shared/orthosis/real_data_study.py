@@ -38,10 +38,10 @@ from numpy.typing import NDArray
 
 from orthosis.datasets.recording_source import load_source, tick_range
 from orthosis.errors import InvalidInputError
-from orthosis.evaluation import REFERENCE_METHOD, EvaluationRow, run_model, summarise
+from orthosis.evaluation import REFERENCE_METHOD, EvaluationRow, run_model_aligned, summarise
 from orthosis.intents import Intent, MotorCommand, motor_commands
-from orthosis.methods import parse_method, train
-from orthosis.metrics import motor_command_accuracy, rank_sum_greater
+from orthosis.methods import OUR_METHODS, parse_method, train
+from orthosis.metrics import motor_command_accuracy, rank_sum_greater, signed_rank_greater
 from orthosis.model_file import Method, Model
 from orthosis.recording import Recording
 
@@ -50,7 +50,7 @@ CEILING_ENSEMBLE = "ceiling-sm"
 ALWAYS_EXTEND = "always-extend"
 REFERENCES = (CEILING_LDA, CEILING_ENSEMBLE, ALWAYS_EXTEND)
 DATASETS = ("lab", "myodisco", "myoarmband")
-SEEDED_METHODS: tuple[Method, ...] = ("sm-partial", "dssm-partial")
+SEEDED_METHODS: tuple[Method, ...] = ("sm-partial", "dssm-partial", "aligned-dssm")
 LAB_SESSION = Path("roam-orthosis") / "2022_12_14"
 MYODISCO_POSITIONS = (1, 2, 3, 4)
 
@@ -82,6 +82,7 @@ class StudyRow:
     seed_accuracies: tuple[float, ...]
     oracle_updates: float
     ticks: int
+    realignments: float = 0.0  # aligned-dssm's re-alignments per run (0 for the others)
 
 
 @dataclass(frozen=True)
@@ -158,12 +159,13 @@ class _Score:
     second_half_accuracy: float
     intent_recall: tuple[float, float, float]
     oracle_updates: int
+    realignments: int = 0
 
 
 def _score(model: Model, test: Recording) -> _Score:
     if test.labels is None:
         raise InvalidInputError(f"test recording {test.name!r} has no labels")
-    result = run_model(model, test)
+    result, realignments = run_model_aligned(model, test)
     truth = motor_commands(test.labels)
     middle = test.n_ticks // 2
     recall = [
@@ -175,6 +177,7 @@ def _score(model: Model, test: Recording) -> _Score:
         second_half_accuracy=float(np.mean(result.commands[middle:] == truth[middle:])),
         intent_recall=(recall[0], recall[1], recall[2]),
         oracle_updates=result.oracle_updates,
+        realignments=len(realignments),
     )
 
 
@@ -204,6 +207,7 @@ def _row(
         seed_accuracies=accuracies,
         oracle_updates=float(np.mean([s.oracle_updates for s in scores])),
         ticks=ticks,
+        realignments=float(np.mean([s.realignments for s in scores])),
     )
 
 
@@ -285,6 +289,10 @@ class Summary:
     second_half_mean: float
     p_value_vs_reference: float
     count: int
+    # Our methods only (NaN otherwise): one-sided p of "method > dssm-partial", rank-sum as
+    # above and Wilcoxon signed-rank paired by test recording (the stronger test here).
+    p_value_over_reference: float = float("nan")
+    p_paired_over_reference: float = float("nan")
 
 
 def summarise_rows(rows: Sequence[StudyRow]) -> list[Summary]:
@@ -304,8 +312,20 @@ def summarise_rows(rows: Sequence[StudyRow]) -> list[Summary]:
         halves_mean = float(np.mean([r.second_half_accuracy for r in chosen]))
         if name in by_name:
             s = by_name[name]
+            paired = float("nan")
+            if name in OUR_METHODS and len(reference) == len(chosen):
+                paired = signed_rank_greater([r.accuracy for r in chosen], reference)
             out.append(
-                Summary(name, s.mean, s.std, halves_mean, s.p_value_vs_reference, len(chosen))
+                Summary(
+                    name,
+                    s.mean,
+                    s.std,
+                    halves_mean,
+                    s.p_value_vs_reference,
+                    len(chosen),
+                    s.p_value_over_reference,
+                    paired,
+                )
             )
             continue
         values = [r.accuracy for r in chosen]
