@@ -16,6 +16,7 @@ import zenoh
 
 from orthosis import keys
 from orthosis.algorithm_config import AlgorithmConfig
+from orthosis.armband_alignment import AlignmentModel, shift_emg
 from orthosis.errors import InvalidInputError
 from orthosis.messages import (
     DeviceConfig,
@@ -70,6 +71,9 @@ class DeviceInference:
         self.config: DeviceConfig | None = None
         self.algorithm = effective_algorithm(model, None)
         self.state = InferenceState(model.ensemble, self.algorithm)
+        # aligned-dssm: the features are turned by the model's armband shift before the
+        # ensemble (the oracle decides the shift; it arrives with a new model version).
+        self.alignment: AlignmentModel | None = model.alignment
         self.barrier = barrier
         self.pending: deque[FeatureVector] = deque()
         self.wants_model = False  # the worker starts a model query when set
@@ -140,12 +144,14 @@ class DeviceInference:
             model_version=model.version,
             oracle_updates=model.document.oracle_updates,
             tick=announcement.tick,
+            armband_shift=model.alignment_shift,
         )
 
     def adopt(self, model: Model, announcement: ModelAnnouncement) -> None:
         """Switch to a newer, compatible ``model`` between ticks (checked by the caller)."""
         self.state.adopt(model.ensemble)
         self.model = model
+        self.alignment = model.alignment
         self.algorithm = effective_algorithm(model, self.config)
         self._queryable.update(announcement)
 
@@ -186,6 +192,10 @@ class DeviceInference:
 
     def _step(self, message: FeatureVector) -> None:
         features = np.asarray(message.features, dtype=np.float64)
+        seen = message.features
+        if self.alignment is not None and self.model.alignment_shift:
+            features = shift_emg(self.alignment, features, self.model.alignment_shift)
+            seen = features.tolist()
         output = self.state.step(features, self.algorithm)
         common: dict[str, Any] = {
             "device": self.device,
@@ -198,7 +208,7 @@ class DeviceInference:
         self._learners.put(
             LearnerOutputs(
                 **common,
-                features=message.features,
+                features=seen,  # as the ensemble saw them (turned, for aligned-dssm)
                 filtered_probabilities=output.filtered.tolist(),
                 entropies=output.entropies.tolist(),
             )

@@ -14,6 +14,7 @@ import zenoh
 
 from orthosis import keys
 from orthosis.algorithm_config import OracleSettings
+from orthosis.armband_alignment import ArmbandAligner, Realignment
 from orthosis.ensemble import Ensemble
 from orthosis.errors import InvalidInputError
 from orthosis.messages import DeviceConfig, Event, LearnerOutputs, ModelAnnouncement, OracleStatus
@@ -51,6 +52,9 @@ class DeviceOracle:
         # learner outputs name, so that config changes apply at the same tick as in inference.
         self.configs: dict[int, DeviceConfig] = {}
         self.state = OracleState(model.ensemble.size, oracle_updates=model.document.oracle_updates)
+        # aligned-dssm: the armband re-alignment detector runs here, in lockstep with the
+        # oracle, on the features as inference turned them; a re-alignment is a new model.
+        self.aligner: ArmbandAligner | None = model.new_aligner()
         self.wants_model = False  # the worker starts a model query when set
         self._behind_reported: int | None = None
         self._publish_event = publish_event
@@ -93,8 +97,9 @@ class DeviceOracle:
             updated = self.state.observe(
                 self.model.ensemble, features, filtered, entropies, settings
             )
-            if updated is not None:
-                self._announce(updated, message)
+            realignment = None if self.aligner is None else self.aligner.observe(features)
+            if updated is not None or realignment is not None:
+                self._announce(updated or self.model.ensemble, message, realignment)
         # After the announcement: inference waits for this status, then for its model version.
         self._statuses.put(
             OracleStatus(
@@ -135,6 +140,8 @@ class DeviceOracle:
         standardised features, labels agreed by the ensemble)."""
         self.model = model
         self.state.oracle_updates = model.document.oracle_updates
+        if self.aligner is not None:
+            self.aligner.shift = model.alignment_shift
         self._queryable.update(announcement)
 
     def on_config(self, received: Received[DeviceConfig]) -> None:
@@ -180,19 +187,45 @@ class DeviceOracle:
             np.asarray(message.entropies, dtype=np.float64),
         )
 
-    def _announce(self, updated: Ensemble, message: LearnerOutputs) -> None:
+    def _announce(
+        self, updated: Ensemble, message: LearnerOutputs, realignment: Realignment | None = None
+    ) -> None:
         previous = self.model.ensemble.learners
         samples = [
             int(new.class_counts.sum() - old.class_counts.sum())
             for new, old in zip(updated.learners, previous, strict=True)
         ]
-        model = self.model.with_ensemble(updated, oracle_updates=self.state.oracle_updates)
+        document = self.model.document.alignment
+        model = self.model.with_update(
+            updated,
+            oracle_updates=self.state.oracle_updates,
+            shift=self.model.alignment_shift if realignment is None else realignment.shift,
+            realignments=(0 if document is None else document.realignments)
+            + (realignment is not None),
+        )
         announcement = announcement_of(
             model, self.device, tick=message.seq, sensor_time_ns=message.sensor_time_ns
         )
         self._announcements.put(announcement)
         self.model = model
         self._queryable.update(announcement)
+        if realignment is not None:
+            self.event(
+                "armband_realigned",
+                "info",
+                f"armband turned back by {realignment.shift} electrode(s) (was "
+                f"{realignment.previous_shift}) from tick {message.seq + 1}, model version "
+                f"{model.version}: {realignment.evidence_nats:.0f} nats of evidence",
+                model_version=model.version,
+                tick=message.seq,
+                previous_shift=realignment.previous_shift,
+                shift=realignment.shift,
+                shift_degrees=realignment.shift * 45.0,
+                evidence_nats=realignment.evidence_nats,
+                sensor_time_ns=message.sensor_time_ns,
+            )
+            if sum(samples) == 0:
+                return  # a re-alignment alone: no learner changed
         self.event(
             "model_updated",
             "info",

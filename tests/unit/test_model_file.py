@@ -116,3 +116,42 @@ def test_algorithm_defaults_are_the_papers() -> None:
     assert config.median_window_samples == 26
     assert (config.oracle.confident_entropy, config.oracle.unconfident_entropy) == (0.2, 0.8)
     assert (config.oracle.correction_entropy, config.oracle.pool_size) == (0.6, 200)
+
+
+def test_aligned_model_is_format_2_and_paper_models_stay_format_1(tmp_path: Path) -> None:
+    """Version 2 only adds the alignment block: the paper's models are written as before and
+    a version-1 file is still read; the shift in force survives a save and load."""
+    recording = synthetic_recording(2)
+    paper = train("dssm-partial", recording, seed=3)
+    ours = train("aligned-dssm", recording, seed=3)
+    assert paper.document.format_version == 1
+    assert paper.document.alignment is None
+    assert ours.document.format_version == 2
+    assert ours.ensemble.subsets == paper.ensemble.subsets  # same seed, same ensemble
+    turned = ours.with_update(ours.ensemble, oracle_updates=0, shift=5, realignments=1)
+    path = tmp_path / "turned.json"
+    save_model(turned, path)
+    loaded = load_model(path)
+    assert loaded.alignment_shift == 5
+    assert loaded.version == 1
+    aligner = loaded.new_aligner()
+    assert aligner is not None
+    assert aligner.shift == 5
+    old = json.loads(paper.to_json())
+    assert model_from_dict(old).document == paper.document
+
+
+@pytest.mark.parametrize(
+    ("mutate", "expected"),
+    [
+        (lambda d: d.update(format_version=1), "format_version 2"),
+        (lambda d: d.update(method="dssm-partial"), "goes with method aligned-dssm"),
+        (lambda d: d["alignment"].update(shift=8), "alignment.shift"),
+        (lambda d: d["alignment"].update(means=[[0.0] * 8] * 2), "alignment means"),
+    ],
+)
+def test_invalid_alignment_blocks_are_refused(mutate, expected: str) -> None:  # type: ignore[no-untyped-def]
+    document = json.loads(train("aligned-dssm", synthetic_recording(2), seed=3).to_json())
+    mutate(document)
+    with pytest.raises(ModelFormatError, match=expected):
+        model_from_dict(document)
