@@ -11,6 +11,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from orthosis.alignment_selection import select
 from orthosis.errors import OrthosisError
 from orthosis.methods import OUR_METHODS
 from orthosis.real_data_study import (
@@ -79,9 +80,68 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--json", type=Path, dest="json_path", metavar="PATH", help="write every result as JSON"
     )
     real.add_argument("--markdown", type=Path, metavar="PATH", help="write the Markdown report")
+    alignment = studies.add_parser(
+        "alignment",
+        help="choose aligned-dssm's detector constants on MyoDisCo day 1 without test labels",
+    )
+    alignment.add_argument(
+        "--data", type=Path, default=DATA_ROOT, metavar="DIR", help=f"data folder ({DATA_ROOT})"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.study == "alignment":
+        return run_alignment_selection(args.data)
+    return run_real(args)
+
+
+def run_alignment_selection(data: Path) -> int:
+    """The grid of ``orthosis.alignment_selection`` as a Markdown table, the choice last."""
+    if not (data / "myodisco").is_dir():
+        print(f"orthosis study alignment: no MyoDisCo folder under {data}", file=sys.stderr)
+        return 2
+    try:
+        candidates, chosen = select(
+            data, progress=lambda text: print(text, file=sys.stderr, flush=True)
+        )
+    except OrthosisError as error:
+        print(f"orthosis study alignment: {error}", file=sys.stderr)
+        return 1
+    header = [
+        "floor quantile",
+        "allowance (nats/tick)",
+        "threshold (nats)",
+        "false alarms",
+        "missed",
+        "wrong switches",
+        "mean delay (ticks)",
+    ]
+    body = [
+        [
+            f"{c.settings.floor_quantile:g}",
+            f"{c.settings.allowance_nats:g}",
+            f"{c.settings.threshold_nats:g}",
+            str(c.false_alarms),
+            str(c.missed),
+            str(c.wrong_switches),
+            f"{c.mean_delay_ticks:.0f}",
+        ]
+        for c in candidates
+    ]
+    print("\n".join(_table(header, body)))
+    if chosen is None:
+        print("\nno stable setting in the grid")
+        return 1
+    s = chosen.settings
+    print(
+        f"\nchosen: floor quantile {s.floor_quantile:g}, allowance {s.allowance_nats:g} "
+        f"nats/tick, threshold {s.threshold_nats:g} nats (block {s.block_ticks} ticks); "
+        f"mean delay {chosen.mean_delay_ticks:.0f} ticks"
+    )
+    return 0
+
+
+def run_real(args: argparse.Namespace) -> int:
     """0 when the study ran (data sets without data are skipped with a message), 1 on bad
     data, 2 when no data set was found at all."""
 

@@ -10,6 +10,10 @@ allowance per tick, triggers a re-alignment when one shift beats the current one
 ``threshold_nats``. Only whole-electrode shifts are candidates: a permutation preserves
 volume, so likelihoods of different candidates are comparable, and interpolating between
 electrodes blurs the activation pattern the classifier was trained on (docs/results.md).
+A shift under which the calibration's own pattern looks almost the same (a symmetric
+pattern: open on electrodes 1-4 and close on 5-8, turned by 4) cannot be told from no shift
+without labels, so a shift whose calibration separation is below ``min_separation_nats`` per
+tick is never a candidate.
 
 Everything here is element-wise or acts on whole blocks of identical shape, so the streaming
 twin (``ArmbandAligner.step``) and the batch function (``align_stream``) agree bit for bit.
@@ -17,7 +21,7 @@ twin (``ArmbandAligner.step``) and the batch function (``align_stream``) agree b
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -33,19 +37,24 @@ EMG_CHANNELS = 8
 
 
 class AlignmentSettings(BaseModel):
-    """Detector constants; how they were chosen is in docs/results.md (calibration only)."""
+    """Detector constants. The defaults were chosen by ``orthosis study alignment``
+    (``alignment_selection``): on MyoDisCo day 1 only, from no label beyond the calibration
+    reps, never on the lab recordings; ``block_ticks`` and the ridge were fixed, not tuned."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     block_ticks: int = Field(50, ge=1, le=100_000, description="ticks scored together")
     floor_quantile: float = Field(
-        0.05, gt=0.0, lt=1.0, description="per-tick log-likelihood floor, as a calibration quantile"
+        0.01, gt=0.0, lt=1.0, description="per-tick log-likelihood floor, as a calibration quantile"
     )
     allowance_nats: float = Field(
-        2.0, ge=0.0, description="per-tick advantage a shift must exceed to gather evidence"
+        0.5, ge=0.0, description="per-tick advantage a shift must exceed to gather evidence"
     )
-    threshold_nats: float = Field(200.0, gt=0.0, description="CUSUM level that re-aligns")
+    threshold_nats: float = Field(400.0, gt=0.0, description="CUSUM level that re-aligns")
     covariance_ridge: float = Field(1e-3, ge=0.0, description="ridge on the shared covariance")
+    min_separation_nats: float = Field(
+        2.0, ge=0.0, description="per-tick calibration separation a candidate shift needs"
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,7 +62,9 @@ class AlignmentModel:
     """The calibration's activation model on standardised EMG: ``means`` (3, 8),
     ``precision`` (8, 8), ``log_priors`` (3,); ``floor`` the per-tick log-likelihood floor;
     ``emg_columns`` (8,) the EMG features' indices in the feature vector, electrode order;
-    ``mean``/``scale`` (d,) the model's standardiser (to move between electrodes)."""
+    ``mean``/``scale`` (d,) the model's standardiser (to move between electrodes);
+    ``separation`` (8,) the calibration's mean per-tick log-likelihood loss under each shift
+    (0 for shift 0): how well that shift can be told from none."""
 
     means: Array
     precision: Array
@@ -62,6 +73,7 @@ class AlignmentModel:
     emg_columns: tuple[int, ...]
     mean: Array
     scale: Array
+    separation: Array
 
 
 def fit_alignment_model(
@@ -100,11 +112,12 @@ def fit_alignment_model(
         emg_columns=tuple(int(i) for i in emg_columns),
         mean=np.asarray(mean, dtype=np.float64),
         scale=np.asarray(scale, dtype=np.float64),
+        separation=np.zeros(EMG_CHANNELS),
     )
     floor = float(np.quantile(log_likelihood(model, emg), settings.floor_quantile))
-    return AlignmentModel(
-        model.means, model.precision, log_priors, floor, model.emg_columns, model.mean, model.scale
-    )
+    floored = replace(model, floor=floor)
+    per_shift = block_evidence(floored, standardised) / standardised.shape[0]
+    return replace(floored, separation=per_shift[0] - per_shift)
 
 
 def log_likelihood(model: AlignmentModel, emg: Array) -> Array:
@@ -183,6 +196,7 @@ class ArmbandAligner:
         allowance = self.settings.allowance_nats * self.settings.block_ticks
         self.cusum = np.maximum(0.0, self.cusum + (evidence - evidence[0]) - allowance)
         self.cusum[0] = 0.0
+        self.cusum[self.model.separation < self.settings.min_separation_nats] = 0.0
         best = int(np.argmax(self.cusum))
         if self.cusum[best] <= self.settings.threshold_nats:
             return None

@@ -2,7 +2,8 @@
 
 Per subject (``SimulatedSubject(first_subject_seed + i)``, every effect on by default) five
 recordings, each with its own armband placement (re-seat) and fresh fatigue: recording 0
-the abbreviated protocol (trains se-partial, sm-partial, dssm-partial), recording 1 the
+the abbreviated protocol (trains se-partial, sm-partial, dssm-partial and our aligned-dssm),
+recording 1 the
 complete protocol (trains se-full), recordings 2–4 complete test recordings. The ensemble
 methods are trained once per ensemble seed; the se methods have no randomness and are
 trained once. Every model runs over each test recording in the batch engine, from the
@@ -24,7 +25,7 @@ from orthosis.errors import InvalidInputError
 from orthosis.evaluation import run_model
 from orthosis.features import EmgKind
 from orthosis.intents import motor_commands
-from orthosis.methods import METHODS, train
+from orthosis.methods import PAPER_METHODS, train
 from orthosis.metrics import motor_command_accuracy
 from orthosis.model_file import Method, Model
 from orthosis.protocols import ScriptedSession
@@ -36,7 +37,7 @@ from orthosis.simulation import (
     streams_to_recording,
 )
 
-SEEDED_METHODS: tuple[Method, ...] = ("sm-partial", "dssm-partial")
+SEEDED_METHODS: tuple[Method, ...] = ("sm-partial", "dssm-partial", "aligned-dssm")
 CALIBRATION_RECORDING, FULL_RECORDING, FIRST_TEST_RECORDING = 0, 1, 2
 
 
@@ -201,7 +202,7 @@ def _figure_trace(
 ) -> FigureTrace:
     labels = test.labels if test.labels is not None else np.zeros(test.n_ticks, dtype=np.int8)
     dssm_model, dssm, _ = traces["dssm-partial"]
-    ordered = [m for m in METHODS if m in traces]
+    ordered = [m for m in PAPER_METHODS if m in traces]  # Fig. 3 shows the paper's four
     return FigureTrace(
         subject=subject,
         test=test_number,

@@ -23,6 +23,7 @@ DISPLAY_NAMES: dict[Method, str] = {
     "se-partial": "SE-partial",
     "sm-partial": "SM-partial",
     "dssm-partial": "DSSM-partial",
+    "aligned-dssm": "Aligned-DSSM (ours)",
 }
 
 
@@ -110,6 +111,12 @@ def markdown_table(table: TableII) -> list[str]:
             cells.append(f"**{text}**" if mean(method, column) == best[column] else text)
         p = table.pooled[method].p_value_vs_reference
         lines.append(f"| {DISPLAY_NAMES[method]} | " + " | ".join([*cells, _p_text(p)]) + " |")
+    for method in table.methods:
+        over = table.pooled[method].p_value_over_reference
+        if not math.isnan(over):
+            lines.append(
+                f"\n{DISPLAY_NAMES[method]} > DSSM-partial: one-sided rank-sum p = {_p_text(over)}."
+            )
     return lines
 
 

@@ -77,6 +77,7 @@ class AlignmentDocument(BaseModel):
     class_counts: list[int]
     precision: list[list[float]]
     floor: float
+    separation_nats: list[float] = Field(min_length=EMG_CHANNELS, max_length=EMG_CHANNELS)
     shift: int = Field(0, ge=0, lt=EMG_CHANNELS, description="electrodes turned back, in force")
     realignments: int = Field(0, ge=0)
 
@@ -106,6 +107,7 @@ class AlignmentDocument(BaseModel):
             emg_columns=tuple(self.emg_columns),
             mean=np.asarray(standardiser.mean),
             scale=np.asarray(standardiser.scale),
+            separation=np.array(self.separation_nats, dtype=np.float64),
         )
 
 
@@ -119,6 +121,7 @@ def alignment_document(
         class_counts=class_counts,
         precision=model.precision.tolist(),
         floor=model.floor,
+        separation_nats=model.separation.tolist(),
     )
 
 
