@@ -13,6 +13,7 @@ from pathlib import Path
 
 from orthosis.alignment_selection import select
 from orthosis.errors import OrthosisError
+from orthosis.experiment import ExperimentConfig
 from orthosis.methods import OUR_METHODS
 from orthosis.real_data_study import (
     DATASETS,
@@ -87,22 +88,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     alignment.add_argument(
         "--data", type=Path, default=DATA_ROOT, metavar="DIR", help=f"data folder ({DATA_ROOT})"
     )
+    alignment.add_argument(
+        "--with-synthetic",
+        action="store_true",
+        help="also require the grid to pass on the five synthetic subjects' test recordings",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     if args.study == "alignment":
-        return run_alignment_selection(args.data)
+        return run_alignment_selection(args.data, with_synthetic=args.with_synthetic)
     return run_real(args)
 
 
-def run_alignment_selection(data: Path) -> int:
+def run_alignment_selection(data: Path, *, with_synthetic: bool) -> int:
     """The grid of ``orthosis.alignment_selection`` as a Markdown table, the choice last."""
     if not (data / "myodisco").is_dir():
         print(f"orthosis study alignment: no MyoDisCo folder under {data}", file=sys.stderr)
         return 2
     try:
         candidates, chosen = select(
-            data, progress=lambda text: print(text, file=sys.stderr, flush=True)
+            data,
+            synthetic=ExperimentConfig() if with_synthetic else None,
+            progress=lambda text: print(text, file=sys.stderr, flush=True),
         )
     except OrthosisError as error:
         print(f"orthosis study alignment: {error}", file=sys.stderr)

@@ -1,8 +1,13 @@
-"""Choosing the armband detector's constants without test labels and without the lab data:
-on MyoDisCo day 1 (calibration reps 0-2, the held-out reps 3-9, which no study protocol tests
-on), the detector must never re-align the armband as it was put on, and must find every
-whole-electrode rotation applied to the held-out reps, as early as possible. No label is
-read beyond the calibration reps.
+"""Choosing the armband detector's constants without test labels and without the lab data.
+
+The selection set is MyoDisCo day 1: calibration reps 0-2, and the held-out reps 3-9, which
+no study protocol tests on and whose armband is known not to be turned. On every held-out
+stream the detector must never re-align, and on every stream turned by r = 1..7 electrodes
+it must end on the right shift without a wrong switch on the way, as early as possible. No
+label is read beyond the calibration reps. Optionally the synthetic subjects of ``orthosis
+experiment`` join the set (calibration the abbreviated protocol, streams the complete test
+recordings, whose simulated drift is everything but a whole-electrode turn); with them no
+setting of the grid is admissible (docs/results.md), so the default leaves them out.
 
 Rotating the raw EMG by r electrodes and then turning it back by t is the same permutation
 as turning the unrotated data by t + r, so the per-block evidence is computed once per
@@ -23,21 +28,23 @@ from numpy.typing import NDArray
 from orthosis.armband_alignment import EMG_CHANNELS, AlignmentSettings, block_evidence
 from orthosis.datasets.recording_source import load_source
 from orthosis.errors import InvalidInputError
+from orthosis.experiment import ExperimentConfig, simulate_subject
 from orthosis.methods import fit_alignment
 from orthosis.model_file import AlignmentDocument
+from orthosis.recording import Recording
 from orthosis.standardisation import Standardiser
 
 FLOOR_QUANTILES = (0.01, 0.05, 0.2)
-ALLOWANCES_NATS = (0.5, 1.0, 2.0, 4.0)
-THRESHOLDS_NATS = (50.0, 100.0, 200.0, 400.0, 800.0)
+ALLOWANCES_NATS = (0.5, 1.0, 2.0, 4.0, 8.0)
+THRESHOLDS_NATS = (50.0, 100.0, 200.0, 400.0, 800.0, 1600.0, 3200.0)
 CALIBRATION_REPS = "0-2"
 HELD_OUT_REPS = "3-9"
 
 
 @dataclass(frozen=True)
 class SubjectEvidence:
-    """Per-block evidence (blocks, 8) of one subject's held-out stream for every absolute
-    shift, under one floor quantile."""
+    """Per-block evidence (blocks, 8) of one held-out stream for every absolute shift, under
+    one floor quantile."""
 
     subject: str
     floor_quantile: float
@@ -62,10 +69,15 @@ class Candidate:
         return self.false_alarms == 0 and self.missed == 0 and self.wrong_switches == 0
 
 
-def subject_evidence(subject_dir: Path, floor_quantile: float, block_ticks: int) -> SubjectEvidence:
+def stream_evidence(
+    name: str,
+    calibration: Recording,
+    held_out: Sequence[Recording],
+    floor_quantile: float,
+    block_ticks: int,
+) -> list[SubjectEvidence]:
+    """Evidence of each held-out stream under the model of ``calibration``."""
     settings = AlignmentSettings(floor_quantile=floor_quantile, block_ticks=block_ticks)
-    calibration = load_source(f"{subject_dir / 'day1'}#reps={CALIBRATION_REPS}")
-    held_out = load_source(f"{subject_dir / 'day1'}#reps={HELD_OUT_REPS}")
     if calibration.labels is None:
         raise InvalidInputError(f"{calibration.name}: calibration needs labels")
     standardiser = Standardiser.fit(calibration.features)
@@ -73,15 +85,40 @@ def subject_evidence(subject_dir: Path, floor_quantile: float, block_ticks: int)
         calibration, standardiser, standardiser.transform(calibration.features), settings
     )
     model = document.to_model(standardiser)
-    features = standardiser.transform(held_out.features)  # the labels are never read
-    blocks = features.shape[0] // block_ticks
-    evidence = np.array(
-        [
-            block_evidence(model, features[b * block_ticks : (b + 1) * block_ticks])
-            for b in range(blocks)
-        ]
-    )
-    return SubjectEvidence(subject_dir.name, floor_quantile, evidence, model.separation)
+    out = []
+    for stream in held_out:
+        features = standardiser.transform(stream.features)  # the labels are never read
+        blocks = features.shape[0] // block_ticks
+        evidence = np.array(
+            [
+                block_evidence(model, features[b * block_ticks : (b + 1) * block_ticks])
+                for b in range(blocks)
+            ]
+        )
+        out.append(SubjectEvidence(name, floor_quantile, evidence, model.separation))
+    return out
+
+
+def myodisco_streams(root: Path) -> list[tuple[str, Recording, list[Recording]]]:
+    folder = root / "myodisco"
+    if not folder.is_dir():
+        return []
+    return [
+        (
+            f"myodisco {d.name}",
+            load_source(f"{d / 'day1'}#reps={CALIBRATION_REPS}"),
+            [load_source(f"{d / 'day1'}#reps={HELD_OUT_REPS}")],
+        )
+        for d in sorted(child for child in folder.iterdir() if child.is_dir())
+    ]
+
+
+def synthetic_streams(config: ExperimentConfig) -> list[tuple[str, Recording, list[Recording]]]:
+    out = []
+    for index in range(config.subjects):
+        data = simulate_subject(config, index)
+        out.append((f"synthetic S{index + 1}", data.calibration, [t for t, _ in data.tests]))
+    return out
 
 
 def simulate(
@@ -133,6 +170,7 @@ def evaluate_candidate(
 def select(
     root: Path,
     *,
+    synthetic: ExperimentConfig | None = None,
     block_ticks: int = AlignmentSettings().block_ticks,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[list[Candidate], Candidate | None]:
@@ -140,14 +178,21 @@ def select(
     shortest mean delay (ties: the larger threshold, then the larger allowance), where stable
     means admissible with its threshold and with twice its threshold (a setting that works
     only on a knife's edge of the grid would not survive new data). None when no candidate
-    is stable."""
-    folder = root / "myodisco"
-    subject_dirs = sorted(child for child in folder.iterdir() if child.is_dir())
+    is stable. ``synthetic`` adds the streams of those synthetic subjects to MyoDisCo's."""
+    sources = myodisco_streams(root)
+    if synthetic is not None:
+        if progress is not None:
+            progress("simulating the synthetic subjects")
+        sources += synthetic_streams(synthetic)
     candidates: list[Candidate] = []
     for quantile in FLOOR_QUANTILES:
         if progress is not None:
             progress(f"floor quantile {quantile}")
-        evidence = [subject_evidence(d, quantile, block_ticks) for d in subject_dirs]
+        evidence = [
+            item
+            for name, calibration, streams in sources
+            for item in stream_evidence(name, calibration, streams, quantile, block_ticks)
+        ]
         for allowance, threshold in itertools.product(ALLOWANCES_NATS, THRESHOLDS_NATS):
             settings = AlignmentSettings(
                 block_ticks=block_ticks,
