@@ -48,13 +48,15 @@ def test_a_small_experiment_writes_table_ii_as_markdown_and_json_and_fig_3(
     document = json.loads((output / "table2.json").read_text())
     assert document["config"]["subjects"] == 2
     rows = document["rows"]
-    assert len(rows) == 2 * 1 * (2 + 2 * 2)  # subjects × tests × (se + seeded × seeds)
+    assert len(rows) == 2 * 1 * (2 + 3 * 2)  # subjects × tests × (se + seeded × seeds)
     assert {row["method"] for row in rows} == {
         "se-full",
         "se-partial",
         "sm-partial",
         "dssm-partial",
+        "aligned-dssm",
     }
+    assert "| Aligned-DSSM (ours) |" in markdown
     assert all(0.0 <= row["accuracy"] <= 1.0 for row in rows)
     assert [t["title"] for t in document["tables"]][-1] == "mean over ensemble seeds 0, 1"
     assert document["tables"][0]["pooled"]["dssm-partial"]["p_value_vs_dssm_partial"] is None
@@ -73,11 +75,12 @@ def test_the_experiment_is_deterministic_and_its_rows_complete() -> None:
     first, second = run_experiment(config), run_experiment(config)
     assert first.rows == second.rows
     assert {(r.test, r.method) for r in first.rows} == {
-        (t, m) for t in (1, 2) for m in ("se-full", "se-partial", "sm-partial", "dssm-partial")
+        (t, m)
+        for t in (1, 2)
+        for m in ("se-full", "se-partial", "sm-partial", "dssm-partial", "aligned-dssm")
     }
-    assert all(
-        r.seed == (3 if r.method in ("sm-partial", "dssm-partial") else None) for r in first.rows
-    )
+    seeded = ("sm-partial", "dssm-partial", "aligned-dssm")
+    assert all(r.seed == (3 if r.method in seeded else None) for r in first.rows)
     trace = first.figure
     assert trace is not None
     assert [title for title, _, _ in trace.conditions] == [

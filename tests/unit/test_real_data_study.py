@@ -277,13 +277,13 @@ def test_study_on_one_real_subject(tmp_path: Path) -> None:
     assert study_command.run(args) == 0
     rows = json.loads(json_path.read_text())["results"]
     by_key = {(r["method"], r["session"]): r for r in rows}
-    assert len(rows) == 7 * 2
+    assert len(rows) == 8 * 2  # five methods (ours included), three references
     # The same number from the evaluator on the same selectors.
     session = DATA_DIR / "myoarmband" / "Male0"
     direct = evaluate(
         train_recording=load_recording(f"{session / 'training0'}#cycles=0"),
         tests=[load_recording(session / "Test0")],
-        methods=["se-partial", "dssm-partial"],
+        methods=["se-partial", "dssm-partial", "aligned-dssm"],
         seed=0,
     )
     for row in direct:
