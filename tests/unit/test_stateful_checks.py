@@ -10,11 +10,28 @@ import numpy as np
 import pytest
 
 from orthosis.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.armband_alignment import (
+    AlignmentModel,
+    AlignmentSettings,
+    ArmbandAligner,
+    fit_alignment_model,
+)
 from orthosis.streaming import DeviceStream, InferenceState, OracleState
 
 from .stream_fixtures import subject_and_ensemble
 
 Runner = Callable[[np.ndarray], list[object]]
+# A short block and a low threshold, so the aligner re-aligns within the short test streams.
+ALIGNMENT = AlignmentSettings(block_ticks=7, threshold_nats=5.0, allowance_nats=0.0)
+
+
+def alignment_model() -> AlignmentModel:
+    rng = np.random.default_rng(9)
+    subject, _ = subject_and_ensemble(rng)
+    features, labels = subject.stream(np.random.default_rng(1), 600, drift_scale=0.0)
+    return fit_alignment_model(
+        features, labels, tuple(range(8)), np.zeros(11), np.ones(11), ALIGNMENT
+    )
 
 
 def make_runners() -> dict[
@@ -41,14 +58,28 @@ def make_runners() -> dict[
         out = state.step(row)
         return (out.intent, out.command, state.oracle.oracle_updates)
 
+    def aligner_step(state: object, row: np.ndarray) -> object:
+        assert isinstance(state, ArmbandAligner)
+        turned = np.roll(row[:8], 3)  # an armband turned by three electrodes
+        aligned = state.align(np.concatenate([turned, row[8:]]))
+        realignment = state.observe(aligned)
+        return (state.shift, aligned.tolist(), realignment)
+
+    model = alignment_model()
     return {
         "inference": (lambda: InferenceState(ensemble, config), inference_step),
         "oracle": (lambda: OracleState(ensemble.size), oracle_step),
         "device-stream": (lambda: DeviceStream(ensemble, config), stream_step),
+        "armband-aligner": (lambda: ArmbandAligner(model, ALIGNMENT), aligner_step),
+        "aligned-device-stream": (
+            lambda: DeviceStream(ensemble, config, ArmbandAligner(model, ALIGNMENT)),
+            stream_step,
+        ),
     }
 
 
 RUNNERS = make_runners()
+ALIGNMENT_MODEL = alignment_model()
 
 
 def restore(kind: str, state: object) -> object:
@@ -58,6 +89,12 @@ def restore(kind: str, state: object) -> object:
         return InferenceState.from_dict(document, config)
     if kind == "oracle":
         return OracleState.from_dict(document)
+    if kind == "armband-aligner":
+        aligner = ArmbandAligner(ALIGNMENT_MODEL, ALIGNMENT)
+        aligner.restore(document)
+        return aligner
+    if kind == "aligned-device-stream":
+        return DeviceStream.from_dict(document, config, ArmbandAligner(ALIGNMENT_MODEL, ALIGNMENT))
     return DeviceStream.from_dict(document, config)
 
 
@@ -98,3 +135,10 @@ def test_two_fresh_states_agree(kind: str) -> None:
     rows = stream(seed=5)
     a, b = make(), make()
     assert [step(a, row) for row in rows] == [step(b, row) for row in rows]
+
+
+def test_the_aligner_check_is_not_vacuous() -> None:
+    make, step = RUNNERS["armband-aligner"]
+    state = make()
+    outputs = [step(state, row) for row in stream()]
+    assert any(out[2] is not None for out in outputs)  # type: ignore[index]
