@@ -11,7 +11,10 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from orthosis.alignment_selection import select
 from orthosis.errors import OrthosisError
+from orthosis.experiment import ExperimentConfig
+from orthosis.methods import OUR_METHODS
 from orthosis.real_data_study import (
     DATASETS,
     REFERENCES,
@@ -24,7 +27,14 @@ from orthosis.real_data_study import (
 )
 
 DATA_ROOT = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-METHOD_ORDER = ("se-full", "se-partial", "sm-partial", "dssm-partial", *REFERENCES)
+METHOD_ORDER = (
+    "se-full",
+    "se-partial",
+    "sm-partial",
+    "dssm-partial",
+    "aligned-dssm",
+    *REFERENCES,
+)
 PROTOCOL_TITLES = {
     "lab-short": "Lab recordings, calibrated on jx_02_short (se-full skipped: no larger "
     "labelled portion outside the tests)",
@@ -71,9 +81,75 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--json", type=Path, dest="json_path", metavar="PATH", help="write every result as JSON"
     )
     real.add_argument("--markdown", type=Path, metavar="PATH", help="write the Markdown report")
+    alignment = studies.add_parser(
+        "alignment",
+        help="choose aligned-dssm's detector constants on MyoDisCo day 1 without test labels",
+    )
+    alignment.add_argument(
+        "--data", type=Path, default=DATA_ROOT, metavar="DIR", help=f"data folder ({DATA_ROOT})"
+    )
+    alignment.add_argument(
+        "--with-synthetic",
+        action="store_true",
+        help="also require the grid to pass on the five synthetic subjects' test recordings",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.study == "alignment":
+        return run_alignment_selection(args.data, with_synthetic=args.with_synthetic)
+    return run_real(args)
+
+
+def run_alignment_selection(data: Path, *, with_synthetic: bool) -> int:
+    """The grid of ``orthosis.alignment_selection`` as a Markdown table, the choice last."""
+    if not (data / "myodisco").is_dir():
+        print(f"orthosis study alignment: no MyoDisCo folder under {data}", file=sys.stderr)
+        return 2
+    try:
+        candidates, chosen = select(
+            data,
+            synthetic=ExperimentConfig() if with_synthetic else None,
+            progress=lambda text: print(text, file=sys.stderr, flush=True),
+        )
+    except OrthosisError as error:
+        print(f"orthosis study alignment: {error}", file=sys.stderr)
+        return 1
+    header = [
+        "floor quantile",
+        "allowance (nats/tick)",
+        "threshold (nats)",
+        "false alarms",
+        "missed",
+        "wrong switches",
+        "mean delay (ticks)",
+    ]
+    body = [
+        [
+            f"{c.settings.floor_quantile:g}",
+            f"{c.settings.allowance_nats:g}",
+            f"{c.settings.threshold_nats:g}",
+            str(c.false_alarms),
+            str(c.missed),
+            str(c.wrong_switches),
+            f"{c.mean_delay_ticks:.0f}",
+        ]
+        for c in candidates
+    ]
+    print("\n".join(_table(header, body)))
+    if chosen is None:
+        print("\nno stable setting in the grid")
+        return 1
+    s = chosen.settings
+    print(
+        f"\nchosen: floor quantile {s.floor_quantile:g}, allowance {s.allowance_nats:g} "
+        f"nats/tick, threshold {s.threshold_nats:g} nats (block {s.block_ticks} ticks); "
+        f"mean delay {chosen.mean_delay_ticks:.0f} ticks"
+    )
+    return 0
+
+
+def run_real(args: argparse.Namespace) -> int:
     """0 when the study ran (data sets without data are skipped with a message), 1 on bad
     data, 2 when no data set was found at all."""
 
@@ -164,7 +240,14 @@ def _table(header: Sequence[str], body: Sequence[Sequence[str]]) -> list[str]:
 
 def _session_table(rows: Sequence[StudyRow]) -> list[str]:
     methods = _methods(rows)
-    header = ["subject", "session", *methods, "dssm updates", "dssm recall open / close"]
+    header = [
+        "subject",
+        "session",
+        *methods,
+        "dssm updates",
+        "dssm recall open / close",
+        "aligned re-alignments",
+    ]
     body = []
     for key in dict.fromkeys((row.subject, row.session) for row in rows):
         cells = {row.method: row for row in rows if (row.subject, row.session) == key}
@@ -175,6 +258,7 @@ def _session_table(rows: Sequence[StudyRow]) -> list[str]:
                 *(f"{cells[m].accuracy:.3f}" if m in cells else "—" for m in methods),
                 f"{dssm.oracle_updates:.1f}",
                 f"{dssm.intent_recall[1]:.2f} / {dssm.intent_recall[2]:.2f}",
+                f"{cells['aligned-dssm'].realignments:.1f}" if "aligned-dssm" in cells else "—",
             ]
         )
     return _table(header, body)
@@ -187,13 +271,27 @@ def _summary_table(summaries: Sequence[Summary]) -> list[str]:
             s.method,
             f"{s.mean:.3f} ± {s.std:.3f}",
             f"{s.second_half_mean:.3f}",
-            "—" if math.isnan(s.p_value_vs_reference) else f"{s.p_value_vs_reference:.3g}",
+            _p(s.p_value_vs_reference),
+            _p(s.p_value_over_reference),
+            _p(s.p_paired_over_reference),
             str(s.count),
         ]
         for s in sorted(summaries, key=lambda s: order.get(s.method, len(order)))
     ]
-    header = ["method", "mean ± std", "2nd-half mean", "p (dssm-partial >)", "n"]
+    header = [
+        "method",
+        "mean ± std",
+        "2nd-half mean",
+        "p (dssm-partial >)",
+        "p (> dssm-partial)",
+        "paired p (> dssm-partial)",
+        "n",
+    ]
     return _table(header, body)
+
+
+def _p(value: float) -> str:
+    return "—" if math.isnan(value) else f"{value:.3g}"
 
 
 def _grouped_table(rows: Sequence[StudyRow], field: str, groups: Sequence[str]) -> list[str]:
@@ -219,9 +317,16 @@ def json_document(result: StudyResult) -> dict[str, object]:
             protocol: [
                 {
                     **dataclasses.asdict(s),
+                    "origin": "ours" if s.method in OUR_METHODS else "paper",
                     "p_value_vs_reference": None
                     if math.isnan(s.p_value_vs_reference)
                     else s.p_value_vs_reference,
+                    "p_value_over_reference": None
+                    if math.isnan(s.p_value_over_reference)
+                    else s.p_value_over_reference,
+                    "p_paired_over_reference": None
+                    if math.isnan(s.p_paired_over_reference)
+                    else s.p_paired_over_reference,
                 }
                 for s in summarise_rows([row for row in result.rows if row.protocol == protocol])
             ]
