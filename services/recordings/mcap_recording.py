@@ -64,12 +64,14 @@ def choose_device(contents: McapContents, device: str | None) -> str:
 
 def sensor_track(contents: McapContents, device: str) -> SensorTrack:
     """The device's sensor and label messages, validated, in sensor-time order."""
-    chosen: list[tuple[int, int, int, RecordedMessage]] = []
+    chosen: list[tuple[int, int, int, int, RecordedMessage]] = []
     for index, message in enumerate(contents.messages):
         if message.device == device and message.topic in REPLAYED_TOPICS:
-            key = (message.publish_time_ns, _EMG_LAST[message.topic], index)
+            # Samples of one topic at the same sensor time go in publication (sequence)
+            # order, as the live stage saw them, whatever order the recorder received them.
+            key = (message.publish_time_ns, _EMG_LAST[message.topic], message.sequence, index)
             chosen.append((*key, message))
-    chosen.sort(key=lambda item: item[:3])
+    chosen.sort(key=lambda item: item[:4])
     decoded: list[SensorMessage] = []
     for *_, message in chosen:
         try:
