@@ -6,16 +6,12 @@ from __future__ import annotations
 import shlex
 
 from orthosis import keys
+from orthosis.topic_schemas import TOPIC_SCHEMAS
 from orthosis_services.launcher.control_plane_access import ControlPlaneAccess
 from orthosis_services.launcher.default_model import ProvidedModel
 from orthosis_services.launcher.options import LaunchOptions
 from orthosis_services.launcher.service_plan import PlannedService, connect_endpoint
 from orthosis_services.launcher.state_dir import StateLayout
-
-_TOPICS = (
-    "sensors/{emg,imu,pressure,motor}", "label", "features", "learners", "intent",
-    "oracle/status", "model", "config", "motor/command", "motor/state", "override", "events",
-)  # fmt: skip
 
 
 def subscriber_snippet(endpoint: str, key_expr: str) -> str:
@@ -51,7 +47,7 @@ def where_to_look(
         lines.append(
             f"  keys        {keys.everything(device)}  (presence: {keys.alive(device, '*')})"
         )
-    lines.append(f"  topics      {', '.join(_TOPICS)}")
+    lines.append(f"  topics      {', '.join(TOPIC_SCHEMAS)}")  # every topic a device has
     if model is not None:
         lines.append(f"  model       {model.path} (version {model.version}, {model.origin})")
     if recording is not None:
