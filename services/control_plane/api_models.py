@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from orthosis.algorithm_config import OracleSettings, Thresholds
 
-Watchdog = Literal["ok", "holding", "override", "unknown"]
+Watchdog = Literal["ok", "holding", "override", "calibration", "unknown"]
 # Names, not the wire's integers: the page and scripts read them.
 IntentName = Literal["relax", "open", "close"]
 MotorCommandName = Literal["extend_tendon", "retract_tendon"]

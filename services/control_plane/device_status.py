@@ -20,10 +20,13 @@ from orthosis_services.control_plane.api_models import (
     Watchdog,
 )
 
+# Every source of ``MotorCommandMessage`` (a unit test checks): a missing one was an HTTP 500
+# of every status read while a calibration drove the motor.
 _WATCHDOG_OF_SOURCE: dict[str, Watchdog] = {
     "classifier": "ok",
     "watchdog": "holding",
     "override": "override",
+    "calibration": "calibration",
 }
 
 
@@ -33,6 +36,12 @@ def intent_name(intent: Intent) -> IntentName:
 
 def motor_command_name(command: MotorCommand) -> MotorCommandName:
     return cast(MotorCommandName, command.name.lower())
+
+
+def watchdog_of(command: MotorCommandMessage | None) -> Watchdog:
+    """What drives the motor, from the source of its latest command (``unknown`` for none,
+    or for a source newer than this control plane: a status read never fails on it)."""
+    return "unknown" if command is None else _WATCHDOG_OF_SOURCE.get(command.source, "unknown")
 
 
 @dataclass
@@ -148,5 +157,5 @@ class DeviceStatusBoard:
                 applied_version=state.applied_version,
                 rates_hz=rates,
                 last_error=state.last_error,
-                watchdog="unknown" if command is None else _WATCHDOG_OF_SOURCE[command.source],
+                watchdog=watchdog_of(command),
             )

@@ -58,6 +58,23 @@ def wait_calibration(
         time.sleep(0.2)  # polling the HTTP API with a deadline, not synchronisation
 
 
+def wait_device_status(
+    client: httpx.Client, done: Callable[[dict[str, Any]], bool], timeout_s: float
+) -> dict[str, Any]:
+    """Poll the device's status (one and the list) until ``done``; every answer must be 200."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        listed = client.get("/api/devices")
+        assert listed.status_code == 200, listed.text
+        answer = client.get(f"/api/devices/{DEVICE}")
+        assert answer.status_code == 200, answer.text
+        status: dict[str, Any] = answer.json()
+        if done(status):
+            return status
+        assert time.monotonic() < deadline, f"device status still {status}"
+        time.sleep(0.1)  # polling the HTTP API with a deadline, not synchronisation
+
+
 def cue_of_step(index: int) -> Callable[[Cue], bool]:
     return lambda cue: cue.step == index
 
@@ -177,6 +194,9 @@ def test_cancel_holds_the_motor_and_deploys_nothing_and_bad_requests_are_4xx(
         assert again.status_code == 409
         assert "already running" in again.json()["detail"]
         cues.expect(lambda c: c.step == 1, what="the second cue", timeout_s=30)
+        # While the protocol drives the motor, the status says so (it was an HTTP 500: a
+        # motor command of source "calibration" had no watchdog name).
+        wait_device_status(client, lambda s: s["watchdog"] == "calibration", timeout_s=10)
         cancelled = client.delete(CALIBRATION)
         assert cancelled.status_code == 200, cancelled.text
         assert cancelled.json()["state"] == "cancelled"

@@ -177,6 +177,10 @@ def test_slider_change_reaches_inference_and_the_page_shows_the_applied_version(
     second = protocol.steps[1].cue
     wait_text(browser, "calibration-cue", lambda text: text == second, f"the cue {second!r}")
     browser.save_screenshot(str(artefacts_directory() / "control-plane-calibration.png"))
+    # Here the banner once read "HTTP 500": the status of a calibration-driven motor failed.
+    wait_text(browser, "watchdog", lambda t: t == "calibration", "the calibration driving")
+    error = by_testid(browser, "error")
+    assert error.is_displayed() is False, f"{error.text}\n{control_plane.service.log()}"
     by_testid(browser, "calibration-cancel").click()
     wait_text(browser, "calibration-state", lambda t: t.startswith("cancelled"), "cancelled")
     events.expect(

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import get_args
 
 from orthosis.intents import Intent, MotorCommand
 from orthosis.messages import Event, IntentMessage, MotorCommandMessage
@@ -80,3 +81,21 @@ def test_up_gives_the_control_plane_a_private_token_and_a_kept_database(tmp_path
     assert argv[argv.index("--tokens-file") + 1] == str(access.tokens_file)
     assert "--development" in argv
     assert service.ready_keys == ("orthosis/sim1/alive/control_plane",)
+
+
+def test_every_motor_command_source_has_a_watchdog_name() -> None:
+    # A source without a name (it was "calibration") made every status read an HTTP 500.
+    sources = get_args(MotorCommandMessage.model_fields["source"].annotation)
+    assert "calibration" in sources
+    board = DeviceStatusBoard(1.0)
+    names = {}
+    for seq, source in enumerate(sources):
+        board.motor_command(
+            MotorCommandMessage(
+                device="d1", seq=seq, sensor_time_ns=seq * MS,
+                command=MotorCommand.RETRACT_TENDON, source=source,
+            )
+        )  # fmt: skip
+        names[source] = board.status("d1", 0).watchdog
+    assert "unknown" not in names.values(), names
+    assert names["calibration"] == "calibration"
