@@ -4,6 +4,7 @@ The link starts (declares its Zenoh entities) in the app's lifespan and stops wi
 
 from __future__ import annotations
 
+import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -15,6 +16,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException  # what FastAPI raises on an unparsable body
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from orthosis_services.control_plane.auth import TokenRegistry, build_registry
 from orthosis_services.control_plane.calibration import CalibrationDeps
@@ -38,6 +40,8 @@ from orthosis_services.control_plane.routes.stream import stream_router
 from orthosis_services.control_plane.settings import ControlPlaneSettings
 from orthosis_services.control_plane.snapshots import Snapshots
 from orthosis_services.control_plane.store import Store
+
+logger = logging.getLogger(__name__)
 
 # resolve(): in the strict editable install the modules are symlinks and static/ is not linked.
 STATIC_DIRECTORY = Path(__file__).resolve().parent / "static"
@@ -86,6 +90,7 @@ def create_app(
             allow_headers=["Authorization", "Content-Type"],
         )
     _add_error_handlers(app)
+    app.add_middleware(UnexpectedErrorAnswer)
     app.include_router(health_router(), prefix="/api")
     app.include_router(devices_router(link, store), prefix="/api")
     app.include_router(config_router(link, config_changes), prefix="/api")
@@ -131,3 +136,35 @@ def _add_error_handlers(app: FastAPI) -> None:
             return JSONResponse({"detail": str(error)}, status_code=code)
 
         app.add_exception_handler(error_type, handle)
+
+
+class UnexpectedErrorAnswer:
+    """ASGI middleware, the last resort: an exception that no handler maps to a declared answer
+    (a bug) is logged with its traceback and answered as a JSON 500 naming it, rather than
+    Starlette's bare "Internal Server Error" with the cause in no log of ours."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def sending(message: Message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, receive, sending)
+        except Exception as error:
+            if started:
+                raise  # too late to answer (a stream): the server logs it and drops the connection
+            logger.exception("%s %s failed unexpectedly", scope.get("method"), scope.get("path"))
+            detail = (
+                f"internal error of the control plane ({type(error).__name__}: {error}); "
+                "its traceback is in the control plane's log"
+            )
+            await JSONResponse({"detail": detail}, status_code=500)(scope, receive, send)
