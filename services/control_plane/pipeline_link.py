@@ -287,8 +287,11 @@ class PipelineLink:
 
     def _work(self) -> None:
         while not self._stop.is_set():
-            self._inbox.dispatch(0.05)
-            self._reporter.flush()
+            try:
+                self._inbox.dispatch(0.05)
+                self._reporter.flush()
+            except Exception:  # a bug in a handler must not end the thread: no ack would come
+                logger.exception("%s: a bus message handler failed", SERVICE)
 
     def _on_event(self, received: Received[Event]) -> None:
         self.board.event(received.message)
@@ -304,6 +307,9 @@ class PipelineLink:
             except (ControlPlaneError, InvalidInputError) as error:
                 logger.warning("%s: model version %d: %s", received.device,
                                announcement.model_version, error)  # fmt: skip
+            except Exception:  # e.g. the database failing: the other listeners still run
+                logger.exception("%s: model version %d: a model listener failed",
+                                 received.device, announcement.model_version)  # fmt: skip
 
     def _on_intent(self, received: Received[IntentMessage]) -> None:
         message = received.message
