@@ -19,7 +19,7 @@ from starlette.exceptions import HTTPException  # what FastAPI raises on an unpa
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from orthosis_services.control_plane.auth import TokenRegistry, build_registry
-from orthosis_services.control_plane.calibration import CalibrationDeps
+from orthosis_services.control_plane.calibration import CalibrationDeps, Calibrations
 from orthosis_services.control_plane.config_changes import ConfigChanges
 from orthosis_services.control_plane.errors import (
     ChangeRejectedError,
@@ -64,6 +64,11 @@ def create_app(
     link = PipelineLink(session, store, settings)
     config_changes = ConfigChanges(store, link, ack_timeout_s=settings.ack_timeout_s)
     snapshots = Snapshots(store, link, settings)
+    calibrations = Calibrations(
+        CalibrationDeps(
+            session=session, save_and_deploy=snapshots.save_and_deploy, audit=snapshots.audit
+        )
+    )
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
@@ -71,6 +76,10 @@ def create_app(
         try:
             yield
         finally:
+            # First, while the bus and the database still work: a running calibration is
+            # cancelled (its motor held by the bridge at once, its final cue given) rather
+            # than dying with its daemon thread and leaving the bridge to time out.
+            calibrations.close()
             link.close()
             store.close()
 
@@ -97,10 +106,7 @@ def create_app(
     app.include_router(snapshots_router(link, snapshots, store), prefix="/api")
     app.include_router(audit_router(store), prefix="/api")
     app.include_router(stream_router(link), prefix="/api")
-    deps = CalibrationDeps(
-        session=session, save_and_deploy=snapshots.save_and_deploy, audit=snapshots.audit
-    )
-    app.include_router(calibration_router(deps), prefix="/api")
+    app.include_router(calibration_router(calibrations), prefix="/api")
     # Last: the page at "/" must not shadow any /api route.
     app.mount("/", StaticFiles(directory=STATIC_DIRECTORY, html=True), name="page")
     return app

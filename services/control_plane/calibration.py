@@ -120,6 +120,7 @@ class Calibrations:
         self._runs: dict[str, CalibrationRun] = {}
         self._motor_seq: dict[str, int] = {}
         self._lock = threading.Lock()
+        self._closed = False
 
     @property
     def protocol_names(self) -> tuple[str, ...]:
@@ -136,6 +137,8 @@ class Calibrations:
             )
         self._check_services(device)
         with self._lock:
+            if self._closed:
+                raise CalibrationConflictError("the control plane is stopping")
             running = self._runs.get(device)
             if running is not None and running.status().state in ACTIVE_STATES:
                 raise CalibrationConflictError(
@@ -148,12 +151,15 @@ class Calibrations:
                 training=self._deps.training,
                 motor_seq_start=running.motor_seq if running is not None else 0,
             )  # fmt: skip
+            # Audited before it is kept and started, all under the lock: a failing audit
+            # leaves no run that never started (it would block the device as "running"), and
+            # ``close`` only ever sees started runs.
+            self._deps.audit(
+                who, device, "calibration_started", None,
+                {"calibration_id": run.calibration_id, "protocol": protocol},
+            )  # fmt: skip
             self._runs[device] = run
-        self._deps.audit(
-            who, device, "calibration_started", None,
-            {"calibration_id": run.calibration_id, "protocol": protocol},
-        )  # fmt: skip
-        run.start()
+            run.start()
         return run.status()
 
     def status(self, device: str) -> CalibrationStatus:
@@ -181,8 +187,10 @@ class Calibrations:
         return run.status()
 
     def close(self, timeout_s: float = 5.0) -> None:
-        """Cancel every running calibration and wait for the workers (server shutdown)."""
+        """Cancel every running calibration and wait for the workers (server shutdown); later
+        starts are refused."""
         with self._lock:
+            self._closed = True
             runs = list(self._runs.values())
         for run in runs:
             run.cancel()

@@ -212,3 +212,33 @@ def test_cancel_holds_the_motor_and_deploys_nothing_and_bad_requests_are_4xx(
         actions = [e["action"] for e in client.get("/api/audit", params={"device": DEVICE}).json()]
         assert "calibration_cancelled" in actions
         assert "calibration_deployed" not in actions
+
+
+def test_stopping_the_control_plane_cancels_a_running_calibration_cleanly(
+    start_service: StartService,
+    start_control_plane: StartControlPlane,
+    model_path: Path,
+    collect: Collect,
+) -> None:
+    cues = collect(keys.cue(DEVICE), Cue)
+    events = collect(keys.events(DEVICE), Event)
+    start_cue_following_pipeline(start_service, model_path)
+    control_plane = start_control_plane()
+    wait_for_gateway(control_plane)
+    with control_plane.client() as client:
+        started = client.post(CALIBRATION, json={"protocol": "practice"})
+        assert started.status_code == 202, started.text
+    calibration_id = started.json()["calibration_id"]
+    cues.expect(lambda c: c.step == 1, what="the second cue", timeout_s=30)
+    assert control_plane.service.stop() == 0, control_plane.service.log()  # SIGTERM
+    # Cancelled, not killed with its thread: the subject is told to relax and the bridge
+    # holds the motor at once (calibration_ended), not after its lapse (calibration_lapsed).
+    final = cues.expect(lambda c: c.final, what="the final cue")
+    assert (final.calibration_id, final.text) == (calibration_id, "Calibration stopped: relax")
+    ended = events.expect(
+        lambda e: e.service == "motor_bridge" and e.kind.startswith("calibration_") and
+        e.kind != "calibration_started",
+        what="the bridge ending calibration control",
+    )  # fmt: skip
+    assert ended.kind == "calibration_ended", ended
+    assert calibration_id in ended.text, ended

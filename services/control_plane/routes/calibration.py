@@ -17,11 +17,7 @@ from orthosis_services.control_plane.auth import (
     TherapistDep,
     error_responses,
 )
-from orthosis_services.control_plane.calibration import (
-    CalibrationConflictError,
-    CalibrationDeps,
-    Calibrations,
-)
+from orthosis_services.control_plane.calibration import CalibrationConflictError, Calibrations
 from orthosis_services.control_plane.calibration_run import CalibrationStatus
 from orthosis_services.control_plane.device_status import intent_name, motor_command_name
 
@@ -86,9 +82,9 @@ def view_of(status_: CalibrationStatus) -> CalibrationView:
     )
 
 
-def calibration_router(deps: CalibrationDeps) -> APIRouter:
+def calibration_router(calibrations: Calibrations) -> APIRouter:
+    """The routes of ``calibrations`` (built and closed by the app, with its lifespan)."""
     router = APIRouter(tags=["calibration"])
-    calibrations = Calibrations(deps)
 
     def conflict(error: CalibrationConflictError) -> HTTPException:
         return HTTPException(status.HTTP_409_CONFLICT, detail=str(error))
