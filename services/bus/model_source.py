@@ -11,6 +11,8 @@ with its own training record, which they switch to between ticks with fresh stat
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import threading
 from collections.abc import Iterator, Mapping
@@ -44,6 +46,16 @@ def announcement_of(
         tick=tick,
         model=model.document.model_dump(mode="json"),
     )
+
+
+def model_fingerprint(model: Model) -> str:
+    """SHA-256 of the model document's canonical JSON: the same for the same model however it
+    travelled, so that a deployer can tell which of two models of one version was adopted
+    (inference names it in its ``model_adopted`` event)."""
+    canonical = json.dumps(
+        model.document.model_dump(mode="json"), sort_keys=True, separators=(",", ":")
+    )
+    return hashlib.sha256(canonical.encode()).hexdigest()
 
 
 def model_of(announcement: ModelAnnouncement) -> Model:

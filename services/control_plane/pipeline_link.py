@@ -35,7 +35,11 @@ from orthosis_services.bus import (
 )
 from orthosis_services.bus.channel_pump import ChannelPump
 from orthosis_services.bus.entities import undeclare_quietly
-from orthosis_services.bus.model_source import announcement_of, fetch_announcements
+from orthosis_services.bus.model_source import (
+    announcement_of,
+    fetch_announcements,
+    model_fingerprint,
+)
 from orthosis_services.control_plane.api_models import StreamItem
 from orthosis_services.control_plane.device_status import DeviceStatusBoard, intent_name
 from orthosis_services.control_plane.errors import (
@@ -239,17 +243,25 @@ class PipelineLink:
 
     def deploy(self, device: str, model: Model, timeout_s: float) -> int:
         """Announce ``model`` (its version must exceed the running one's) and wait until
-        inference adopted it; the version now in force."""
-        version = model.version
+        inference adopted it; the version now in force. ``ChangeRejectedError`` when inference
+        refused it or adopted another model of that version or a later one first (the oracle
+        may announce its own update of the old model as the same next version meanwhile)."""
+        version, fingerprint = model.version, model_fingerprint(model)
 
         def outcome(seen: Observation) -> bool | str | None:
-            if isinstance(seen, IntentMessage):
-                return seen.model_version >= version
-            if seen.service != ACKNOWLEDGING_SERVICE:
+            # Not intents: they name a version, not which model of that version runs.
+            if isinstance(seen, IntentMessage) or seen.service != ACKNOWLEDGING_SERVICE:
                 return None
             if seen.kind == "model_adopted":
                 adopted = seen.details.get("model_version")
-                return isinstance(adopted, int) and adopted >= version
+                if not isinstance(adopted, int) or adopted < version:
+                    return None
+                if adopted == version and seen.details.get("fingerprint") == fingerprint:
+                    return True
+                return (
+                    f"it adopted another model as version {adopted} first (an oracle update "
+                    "announced meanwhile?), so the deployed model is not in force; try again"
+                )
             if seen.kind == "rejected" and seen.details.get("topic") == "model":
                 return seen.text
             return None

@@ -35,6 +35,7 @@ from orthosis_services.bus.model_source import (
     announcement_of,
     incompatibility,
     is_recalibration,
+    model_fingerprint,
     model_of,
 )
 from orthosis_services.inference.oracle_barrier import OracleBarrier, Verdict
@@ -149,6 +150,7 @@ class DeviceInference:
             tick=announcement.tick,
             recalibration=recalibrated,
             armband_shift=model.alignment_shift,
+            fingerprint=model_fingerprint(model),
         )
 
     def switch_to(self, model: Model, announcement: ModelAnnouncement) -> None:

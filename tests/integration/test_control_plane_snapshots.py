@@ -8,12 +8,25 @@ import json
 import sqlite3
 import threading
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import httpx
+import pytest
 import zenoh
 
-from orthosis_services.bus.model_source import fetch_announcements
+from orthosis import keys
+from orthosis.messages import Event, ModelAnnouncement
+from orthosis.model_file import Model, load_model
+from orthosis_services.bus import Delivery, Presence, publish
+from orthosis_services.bus.model_source import (
+    ModelQueryable,
+    announcement_of,
+    fetch_announcements,
+    model_fingerprint,
+    model_of,
+)
 from tests.integration.conftest import Collector, StartService
 from tests.integration.control_plane_harness import (
     DEVICE,
@@ -156,3 +169,52 @@ def test_corrupt_model_data_is_refused_on_load(
         served = fetch_announcements(session, DEVICE, stop=threading.Event(), attempts=3)
         assert {a.model_version for a in served} == {saved["model_version"]}
         assert client.get(f"/api/snapshots/{good['id']}").status_code == 200  # the rest is fine
+
+
+# The services' ModelQueryable, run in this process, where warnings are errors.
+QUERY_REPLY_DEPRECATIONS = "ignore:(congestion_control|priority) in Query.reply:DeprecationWarning"
+
+
+@pytest.mark.filterwarnings(QUERY_REPLY_DEPRECATIONS)
+def test_a_restore_is_refused_when_inference_adopts_another_model_of_that_version(
+    session: zenoh.Session,
+    start_control_plane: StartControlPlane,
+    model_path: Path,
+    collect: Collect,
+) -> None:
+    """The race of a restore with the oracle: both announce the running version + 1 and
+    inference adopts the oracle's. Inference's side is played here on the real bus (its model
+    queryable, its presence, its ``model_adopted`` event) so that the order is certain."""
+    running = Model(load_model(model_path).document.model_copy(update={"model_version": 3}))
+    queryable = ModelQueryable(session, DEVICE, announcement_of(running, DEVICE))
+    presence = Presence(session, "inference", [DEVICE])
+    announced = collect(keys.model(DEVICE), ModelAnnouncement)
+    try:
+        control_plane = start_control_plane()
+        wait_for_device(control_plane, {"inference"})
+        with control_plane.client() as client, ThreadPoolExecutor(1) as pool:
+            saved = client.post(f"/api/devices/{DEVICE}/snapshots", json={"name": "s"})
+            assert saved.status_code == 201, saved.text
+            restore = f"/api/snapshots/{saved.json()['id']}/restore"
+            oracle_update = Model(
+                running.document.model_copy(update={"model_version": 4, "oracle_updates": 9})
+            )
+            for adopted, expected_status in ((oracle_update, 409), (None, 200)):
+                answer: Future[httpx.Response] = pool.submit(client.post, restore)
+                ours = announced.expect(lambda a: a.model_version == 4, what="the restore")
+                # Inference adopts the oracle's version 4 first (ignoring the restore's), or
+                # (None) the restore's own.
+                fingerprint = model_fingerprint(model_of(ours) if adopted is None else adopted)
+                publish(
+                    session, keys.events(DEVICE),
+                    Event(device=DEVICE, service="inference", kind="model_adopted",
+                          severity="info", text="model version 4 in force", wall_time_ns=1,
+                          details={"model_version": 4, "fingerprint": fingerprint}),
+                    Delivery.STATE,
+                )  # fmt: skip
+                assert answer.result(60.0).status_code == expected_status, answer.result().text
+            refused = [a for a in client.get("/api/audit").json() if "restored" in a["action"]]
+            assert len(refused) == 1  # only the confirmed restore is audited as done
+    finally:
+        presence.close()
+        queryable.close()
