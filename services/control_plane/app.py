@@ -4,6 +4,7 @@ The link starts (declares its Zenoh entities) in the app's lifespan and stops wi
 
 from __future__ import annotations
 
+import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -15,9 +16,10 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException  # what FastAPI raises on an unparsable body
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from orthosis_services.control_plane.auth import TokenRegistry, build_registry
-from orthosis_services.control_plane.calibration import CalibrationDeps
+from orthosis_services.control_plane.calibration import CalibrationDeps, Calibrations
 from orthosis_services.control_plane.config_changes import ConfigChanges
 from orthosis_services.control_plane.errors import (
     ChangeRejectedError,
@@ -38,6 +40,8 @@ from orthosis_services.control_plane.routes.stream import stream_router
 from orthosis_services.control_plane.settings import ControlPlaneSettings
 from orthosis_services.control_plane.snapshots import Snapshots
 from orthosis_services.control_plane.store import Store
+
+logger = logging.getLogger(__name__)
 
 # resolve(): in the strict editable install the modules are symlinks and static/ is not linked.
 STATIC_DIRECTORY = Path(__file__).resolve().parent / "static"
@@ -60,6 +64,11 @@ def create_app(
     link = PipelineLink(session, store, settings)
     config_changes = ConfigChanges(store, link, ack_timeout_s=settings.ack_timeout_s)
     snapshots = Snapshots(store, link, settings)
+    calibrations = Calibrations(
+        CalibrationDeps(
+            session=session, save_and_deploy=snapshots.save_and_deploy, audit=snapshots.audit
+        )
+    )
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
@@ -67,6 +76,10 @@ def create_app(
         try:
             yield
         finally:
+            # First, while the bus and the database still work: a running calibration is
+            # cancelled (its motor held by the bridge at once, its final cue given) rather
+            # than dying with its daemon thread and leaving the bridge to time out.
+            calibrations.close()
             link.close()
             store.close()
 
@@ -86,16 +99,14 @@ def create_app(
             allow_headers=["Authorization", "Content-Type"],
         )
     _add_error_handlers(app)
+    app.add_middleware(UnexpectedErrorAnswer)
     app.include_router(health_router(), prefix="/api")
     app.include_router(devices_router(link, store), prefix="/api")
     app.include_router(config_router(link, config_changes), prefix="/api")
     app.include_router(snapshots_router(link, snapshots, store), prefix="/api")
     app.include_router(audit_router(store), prefix="/api")
     app.include_router(stream_router(link), prefix="/api")
-    deps = CalibrationDeps(
-        session=session, save_and_deploy=snapshots.save_and_deploy, audit=snapshots.audit
-    )
-    app.include_router(calibration_router(deps), prefix="/api")
+    app.include_router(calibration_router(calibrations), prefix="/api")
     # Last: the page at "/" must not shadow any /api route.
     app.mount("/", StaticFiles(directory=STATIC_DIRECTORY, html=True), name="page")
     return app
@@ -131,3 +142,35 @@ def _add_error_handlers(app: FastAPI) -> None:
             return JSONResponse({"detail": str(error)}, status_code=code)
 
         app.add_exception_handler(error_type, handle)
+
+
+class UnexpectedErrorAnswer:
+    """ASGI middleware, the last resort: an exception that no handler maps to a declared answer
+    (a bug) is logged with its traceback and answered as a JSON 500 naming it, rather than
+    Starlette's bare "Internal Server Error" with the cause in no log of ours."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def sending(message: Message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, receive, sending)
+        except Exception as error:
+            if started:
+                raise  # too late to answer (a stream): the server logs it and drops the connection
+            logger.exception("%s %s failed unexpectedly", scope.get("method"), scope.get("path"))
+            detail = (
+                f"internal error of the control plane ({type(error).__name__}: {error}); "
+                "its traceback is in the control plane's log"
+            )
+            await JSONResponse({"detail": detail}, status_code=500)(scope, receive, send)

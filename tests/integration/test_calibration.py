@@ -58,6 +58,23 @@ def wait_calibration(
         time.sleep(0.2)  # polling the HTTP API with a deadline, not synchronisation
 
 
+def wait_device_status(
+    client: httpx.Client, done: Callable[[dict[str, Any]], bool], timeout_s: float
+) -> dict[str, Any]:
+    """Poll the device's status (one and the list) until ``done``; every answer must be 200."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        listed = client.get("/api/devices")
+        assert listed.status_code == 200, listed.text
+        answer = client.get(f"/api/devices/{DEVICE}")
+        assert answer.status_code == 200, answer.text
+        status: dict[str, Any] = answer.json()
+        if done(status):
+            return status
+        assert time.monotonic() < deadline, f"device status still {status}"
+        time.sleep(0.1)  # polling the HTTP API with a deadline, not synchronisation
+
+
 def cue_of_step(index: int) -> Callable[[Cue], bool]:
     return lambda cue: cue.step == index
 
@@ -177,6 +194,9 @@ def test_cancel_holds_the_motor_and_deploys_nothing_and_bad_requests_are_4xx(
         assert again.status_code == 409
         assert "already running" in again.json()["detail"]
         cues.expect(lambda c: c.step == 1, what="the second cue", timeout_s=30)
+        # While the protocol drives the motor, the status says so (it was an HTTP 500: a
+        # motor command of source "calibration" had no watchdog name).
+        wait_device_status(client, lambda s: s["watchdog"] == "calibration", timeout_s=10)
         cancelled = client.delete(CALIBRATION)
         assert cancelled.status_code == 200, cancelled.text
         assert cancelled.json()["state"] == "cancelled"
@@ -192,3 +212,33 @@ def test_cancel_holds_the_motor_and_deploys_nothing_and_bad_requests_are_4xx(
         actions = [e["action"] for e in client.get("/api/audit", params={"device": DEVICE}).json()]
         assert "calibration_cancelled" in actions
         assert "calibration_deployed" not in actions
+
+
+def test_stopping_the_control_plane_cancels_a_running_calibration_cleanly(
+    start_service: StartService,
+    start_control_plane: StartControlPlane,
+    model_path: Path,
+    collect: Collect,
+) -> None:
+    cues = collect(keys.cue(DEVICE), Cue)
+    events = collect(keys.events(DEVICE), Event)
+    start_cue_following_pipeline(start_service, model_path)
+    control_plane = start_control_plane()
+    wait_for_gateway(control_plane)
+    with control_plane.client() as client:
+        started = client.post(CALIBRATION, json={"protocol": "practice"})
+        assert started.status_code == 202, started.text
+    calibration_id = started.json()["calibration_id"]
+    cues.expect(lambda c: c.step == 1, what="the second cue", timeout_s=30)
+    assert control_plane.service.stop() == 0, control_plane.service.log()  # SIGTERM
+    # Cancelled, not killed with its thread: the subject is told to relax and the bridge
+    # holds the motor at once (calibration_ended), not after its lapse (calibration_lapsed).
+    final = cues.expect(lambda c: c.final, what="the final cue")
+    assert (final.calibration_id, final.text) == (calibration_id, "Calibration stopped: relax")
+    ended = events.expect(
+        lambda e: e.service == "motor_bridge" and e.kind.startswith("calibration_") and
+        e.kind != "calibration_started",
+        what="the bridge ending calibration control",
+    )  # fmt: skip
+    assert ended.kind == "calibration_ended", ended
+    assert calibration_id in ended.text, ended
