@@ -25,7 +25,6 @@ from orthosis.errors import InvalidInputError, ModelFormatError
 from orthosis.messages import ModelAnnouncement, decode, encode
 from orthosis.model_file import Model, load_model, model_from_dict
 from orthosis_services.bus.entities import undeclare_quietly
-from orthosis_services.bus.publisher import Delivery
 from orthosis_services.bus.typed_subscriber import Subscription
 
 logger = logging.getLogger(__name__)
@@ -191,7 +190,6 @@ class ModelQueryable:
             self._payload = payload
 
     def _serve(self) -> None:
-        qos = Delivery.STATE.value
         try:
             for query in self._queryable.handler:
                 # Leaving the block finalises the query: the querier need not wait its timeout.
@@ -199,13 +197,8 @@ class ModelQueryable:
                     with self._lock:
                         payload = self._payload
                     try:
-                        query.reply(
-                            self.key,
-                            payload,
-                            encoding=_JSON,
-                            congestion_control=qos.congestion_control,
-                            priority=qos.priority,
-                        )
+                        # No QoS arguments: zenoh 1.10 deprecates and ignores them on replies.
+                        query.reply(self.key, payload, encoding=_JSON)
                     except zenoh.ZError as error:
                         logger.warning("could not answer a query on %s: %s", self.key, error)
         except zenoh.ZError:

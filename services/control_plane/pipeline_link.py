@@ -221,12 +221,9 @@ class PipelineLink:
             config = self.store.config(device)
             if config is None:
                 continue
-            qos = Delivery.STATE.value
             try:
-                query.reply(
-                    key, encode(config), encoding=_JSON,
-                    congestion_control=qos.congestion_control, priority=qos.priority,
-                )  # fmt: skip
+                # No QoS arguments: zenoh 1.10 deprecates and ignores them on replies.
+                query.reply(key, encode(config), encoding=_JSON)
             except zenoh.ZError as error:
                 logger.warning("could not answer a config query on %s: %s", key, error)
 

@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-import pytest
 import zenoh
 
 from orthosis import keys
@@ -171,11 +170,6 @@ def test_corrupt_model_data_is_refused_on_load(
         assert client.get(f"/api/snapshots/{good['id']}").status_code == 200  # the rest is fine
 
 
-# The services' ModelQueryable, run in this process, where warnings are errors.
-QUERY_REPLY_DEPRECATIONS = "ignore:(congestion_control|priority) in Query.reply:DeprecationWarning"
-
-
-@pytest.mark.filterwarnings(QUERY_REPLY_DEPRECATIONS)
 def test_a_restore_is_refused_when_inference_adopts_another_model_of_that_version(
     session: zenoh.Session,
     start_control_plane: StartControlPlane,
