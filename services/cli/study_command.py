@@ -119,6 +119,7 @@ def run_alignment_selection(data: Path, *, with_synthetic: bool) -> int:
         "floor quantile",
         "allowance (nats/tick)",
         "threshold (nats)",
+        "fit margin",
         "false alarms",
         "missed",
         "wrong switches",
@@ -129,6 +130,7 @@ def run_alignment_selection(data: Path, *, with_synthetic: bool) -> int:
             f"{c.settings.floor_quantile:g}",
             f"{c.settings.allowance_nats:g}",
             f"{c.settings.threshold_nats:g}",
+            "off" if c.settings.fit_margin is None else f"{c.settings.fit_margin:g}",
             str(c.false_alarms),
             str(c.missed),
             str(c.wrong_switches),
@@ -143,7 +145,8 @@ def run_alignment_selection(data: Path, *, with_synthetic: bool) -> int:
     s = chosen.settings
     print(
         f"\nchosen: floor quantile {s.floor_quantile:g}, allowance {s.allowance_nats:g} "
-        f"nats/tick, threshold {s.threshold_nats:g} nats (block {s.block_ticks} ticks); "
+        f"nats/tick, threshold {s.threshold_nats:g} nats (block {s.block_ticks} ticks), "
+        f"fit margin {'off' if s.fit_margin is None else f'{s.fit_margin:g}'}; "
         f"mean delay {chosen.mean_delay_ticks:.0f} ticks"
     )
     return 0

@@ -13,6 +13,13 @@ Rotating the raw EMG by r electrodes and then turning it back by t is the same p
 as turning the unrotated data by t + r, so the per-block evidence is computed once per
 subject (for every absolute shift) and each rotation and each (allowance, threshold) pair is
 simulated on it; the results equal ``align_stream`` up to rounding.
+
+The selection runs in two stages. Stage 1 chooses floor quantile, allowance and threshold
+with the fit gate off, as before the gate existed. Stage 2 keeps those and chooses the fit
+gate's margin. MyoDisCo day 1 holds turns but no other drift, so it can show what a gate
+costs, not what it gains; the rule is therefore the *strictest* margin that is stable in the
+sense of stage 1: admissible, and admissible still when made twice as strict (half the
+margin), so that the turns pass the gate with room to spare.
 """
 
 from __future__ import annotations
@@ -25,7 +32,15 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis.armband_alignment import EMG_CHANNELS, AlignmentSettings, block_evidence
+from orthosis.armband_alignment import (
+    EMG_CHANNELS,
+    AlignmentSettings,
+    block_evidence,
+    calibration_block_means,
+    fit_gate_level,
+    gated_gain,
+    smooth_fit,
+)
 from orthosis.datasets.recording_source import load_source
 from orthosis.errors import InvalidInputError
 from orthosis.experiment import ExperimentConfig, simulate_subject
@@ -39,6 +54,7 @@ ALLOWANCES_NATS = (0.5, 1.0, 2.0, 4.0, 8.0)
 THRESHOLDS_NATS = (50.0, 100.0, 200.0, 400.0, 800.0, 1600.0, 3200.0)
 CALIBRATION_REPS = "0-2"
 HELD_OUT_REPS = "3-9"
+FIT_MARGINS = (2.0, 1.0, 0.5, 0.25, 0.125)  # loose to strict, each half the one before
 
 
 @dataclass(frozen=True)
@@ -50,6 +66,7 @@ class SubjectEvidence:
     floor_quantile: float
     evidence: NDArray[np.float64]
     separation: NDArray[np.float64]  # (8,) the calibration's per-tick separation per shift
+    calibration_blocks: NDArray[np.float64]  # the calibration's own block means at shift 0
 
 
 @dataclass(frozen=True)
@@ -77,7 +94,9 @@ def stream_evidence(
     block_ticks: int,
 ) -> list[SubjectEvidence]:
     """Evidence of each held-out stream under the model of ``calibration``."""
-    settings = AlignmentSettings(floor_quantile=floor_quantile, block_ticks=block_ticks)
+    settings = AlignmentSettings(
+        floor_quantile=floor_quantile, block_ticks=block_ticks, fit_margin=None
+    )
     if calibration.labels is None:
         raise InvalidInputError(f"{calibration.name}: calibration needs labels")
     standardiser = Standardiser.fit(calibration.features)
@@ -85,6 +104,9 @@ def stream_evidence(
         calibration, standardiser, standardiser.transform(calibration.features), settings
     )
     model = document.to_model(standardiser)
+    calibration_blocks = calibration_block_means(
+        model, standardiser.transform(calibration.features), block_ticks
+    )
     out = []
     for stream in held_out:
         features = standardiser.transform(stream.features)  # the labels are never read
@@ -95,7 +117,9 @@ def stream_evidence(
                 for b in range(blocks)
             ]
         )
-        out.append(SubjectEvidence(name, floor_quantile, evidence, model.separation))
+        out.append(
+            SubjectEvidence(name, floor_quantile, evidence, model.separation, calibration_blocks)
+        )
     return out
 
 
@@ -128,13 +152,16 @@ def simulate(
     electrodes; returns (tick, shift) of every re-alignment."""
     evidence, block_ticks = subject.evidence, settings.block_ticks
     blocked = subject.separation < settings.min_separation_nats
+    fit_level = fit_gate_level(subject.calibration_blocks, settings.fit_margin)
+    fit = None  # the smoothed fit per *absolute* shift
     shift = 0
     cusum = np.zeros(EMG_CHANNELS)
     events = []
     allowance = settings.allowance_nats * block_ticks
     for block, row in enumerate(evidence):
         absolute = [(shift + j + rotation) % EMG_CHANNELS for j in range(EMG_CHANNELS)]
-        gain = row[absolute] - row[absolute[0]]
+        fit = smooth_fit(fit, row, block_ticks, settings.fit_smoothing)
+        gain = gated_gain(row[absolute], fit[absolute], fit_level)
         cusum = np.maximum(0.0, cusum + gain - allowance)
         cusum[0] = 0.0
         cusum[blocked] = 0.0
@@ -185,6 +212,7 @@ def select(
             progress("simulating the synthetic subjects")
         sources += synthetic_streams(synthetic)
     candidates: list[Candidate] = []
+    evidence_by_quantile: dict[float, list[SubjectEvidence]] = {}
     for quantile in FLOOR_QUANTILES:
         if progress is not None:
             progress(f"floor quantile {quantile}")
@@ -193,12 +221,14 @@ def select(
             for name, calibration, streams in sources
             for item in stream_evidence(name, calibration, streams, quantile, block_ticks)
         ]
+        evidence_by_quantile[quantile] = evidence
         for allowance, threshold in itertools.product(ALLOWANCES_NATS, THRESHOLDS_NATS):
             settings = AlignmentSettings(
                 block_ticks=block_ticks,
                 floor_quantile=quantile,
                 allowance_nats=allowance,
                 threshold_nats=threshold,
+                fit_margin=None,
             )
             candidates.append(evaluate_candidate(evidence, settings))
     admissible = {
@@ -219,4 +249,26 @@ def select(
         key=lambda c: (c.mean_delay_ticks, -c.settings.threshold_nats, -c.settings.allowance_nats),
         default=None,
     )
+    if chosen is None:
+        return candidates, None
+    if progress is not None:
+        progress("fit gate")
+    gates, gated = select_fit_margin(evidence_by_quantile[chosen.settings.floor_quantile], chosen)
+    return candidates + gates, gated
+
+
+def select_fit_margin(
+    evidence: Sequence[SubjectEvidence], ungated: Candidate
+) -> tuple[list[Candidate], Candidate]:
+    """Stage 2: every fit margin of ``FIT_MARGINS`` with the stage-1 constants of ``ungated``,
+    and the strictest margin admissible both as it is and halved; ``ungated`` (no gate)
+    when no margin is."""
+    candidates = [
+        evaluate_candidate(evidence, ungated.settings.model_copy(update={"fit_margin": margin}))
+        for margin in FIT_MARGINS
+    ]
+    chosen = ungated
+    for looser, stricter in itertools.pairwise(candidates):
+        if looser.admissible and stricter.admissible:
+            chosen = looser
     return candidates, chosen

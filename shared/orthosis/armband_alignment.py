@@ -15,6 +15,13 @@ pattern: open on electrodes 1-4 and close on 5-8, turned by 4) cannot be told fr
 without labels, so a shift whose calibration separation is below ``min_separation_nats`` per
 tick is never a candidate.
 
+A *fit gate* keeps drift that is not a rotation (a new day, a limb position: the pattern's
+shape and gain change) from being taken for one: a real turn, undone, restores the
+calibration's own fit, while a shape or gain change fits no shift that well. So a candidate
+gathers evidence only while its smoothed fit (an exponential average over blocks of its
+per-tick log-likelihood) is within ``fit_margin`` calibration spreads of the calibration's
+median block (spread: median less the 5 % quantile of the calibration's own blocks).
+
 Everything here is element-wise or acts on whole blocks of identical shape, so the streaming
 twin (``ArmbandAligner.step``) and the batch function (``align_stream``) agree bit for bit.
 """
@@ -55,6 +62,15 @@ class AlignmentSettings(BaseModel):
     min_separation_nats: float = Field(
         2.0, ge=0.0, description="per-tick calibration separation a candidate shift needs"
     )
+    fit_margin: float | None = Field(
+        0.5,
+        gt=0.0,
+        description="fit gate: how many calibration spreads below the calibration's median"
+        " block a candidate's smoothed fit may lie (None: no gate)",
+    )
+    fit_smoothing: float = Field(
+        0.1, gt=0.0, le=1.0, description="weight of the newest block in the smoothed fit"
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,6 +90,51 @@ class AlignmentModel:
     mean: Array
     scale: Array
     separation: Array
+    fit_level: float = -np.inf  # per tick; -inf: no fit gate
+
+
+FIT_SPREAD_QUANTILE = 0.05  # the calibration spread is its median block less this quantile
+
+
+def calibration_block_means(model: AlignmentModel, standardised: Array, block_ticks: int) -> Array:
+    """Mean per-tick floored log-likelihood (blocks,) of the calibration's own whole blocks at
+    shift 0: the fit the gate compares a candidate's with."""
+    blocks = standardised.shape[0] // block_ticks
+    return np.array(
+        [
+            block_evidence(model, standardised[b * block_ticks : (b + 1) * block_ticks])[0]
+            / block_ticks
+            for b in range(blocks)
+        ],
+        dtype=np.float64,
+    )
+
+
+def fit_gate_level(block_means: Array, fit_margin: float | None) -> float:
+    """The per-tick fit a candidate needs; -inf (never gates) when the gate is off or the
+    calibration is shorter than one block."""
+    if fit_margin is None or block_means.size == 0:
+        return float(-np.inf)
+    median = float(np.median(block_means))
+    spread = median - float(np.quantile(block_means, FIT_SPREAD_QUANTILE))
+    return median - fit_margin * spread
+
+
+def gated_gain(evidence: Array, smoothed_fit: Array, fit_level: float) -> Array:
+    """One block's evidence (8,) for each relative shift against shift 0; a shift whose
+    smoothed per-tick fit (8,) is below the gate's level may lose evidence, never gain it."""
+    gain = evidence - evidence[0]
+    result: Array = np.where(smoothed_fit >= fit_level, gain, np.minimum(gain, 0.0))
+    return result
+
+
+def smooth_fit(previous: Array | None, evidence: Array, block_ticks: int, weight: float) -> Array:
+    """The exponential average of per-tick fit (8,), started at the first block's."""
+    current = evidence / block_ticks
+    if previous is None:
+        return current
+    result: Array = (1.0 - weight) * previous + weight * current
+    return result
 
 
 def fit_alignment_model(
@@ -117,7 +178,9 @@ def fit_alignment_model(
     floor = float(np.quantile(log_likelihood(model, emg), settings.floor_quantile))
     floored = replace(model, floor=floor)
     per_shift = block_evidence(floored, standardised) / standardised.shape[0]
-    return replace(floored, separation=per_shift[0] - per_shift)
+    separated = replace(floored, separation=per_shift[0] - per_shift)
+    block_means = calibration_block_means(separated, standardised, settings.block_ticks)
+    return replace(separated, fit_level=fit_gate_level(block_means, settings.fit_margin))
 
 
 def log_likelihood(model: AlignmentModel, emg: Array) -> Array:
@@ -165,13 +228,15 @@ class Realignment:
 
 
 class ArmbandAligner:
-    """Per-tick state: the shift in force, the CUSUM per relative shift, the block so far."""
+    """Per-tick state: the shift in force, the CUSUM and the smoothed fit per relative shift,
+    the block so far."""
 
     def __init__(self, model: AlignmentModel, settings: AlignmentSettings, shift: int = 0) -> None:
         self.model = model
         self.settings = settings
         self.shift = shift % EMG_CHANNELS
         self.cusum = np.zeros(EMG_CHANNELS)
+        self.fit: Array | None = None
         self.block: list[Array] = []
         self.tick = 0
 
@@ -193,8 +258,10 @@ class ArmbandAligner:
 
     def accumulate(self, evidence: Array, tick: int) -> Realignment | None:
         """Fold one block's evidence (8,) into the CUSUM; re-align past the threshold."""
-        allowance = self.settings.allowance_nats * self.settings.block_ticks
-        self.cusum = np.maximum(0.0, self.cusum + (evidence - evidence[0]) - allowance)
+        size = self.settings.block_ticks
+        self.fit = smooth_fit(self.fit, evidence, size, self.settings.fit_smoothing)
+        gain = gated_gain(evidence, self.fit, self.model.fit_level)
+        self.cusum = np.maximum(0.0, self.cusum + gain - self.settings.allowance_nats * size)
         self.cusum[0] = 0.0
         self.cusum[self.model.separation < self.settings.min_separation_nats] = 0.0
         best = int(np.argmax(self.cusum))
@@ -208,12 +275,14 @@ class ArmbandAligner:
         )
         self.shift = event.shift
         self.cusum = np.zeros(EMG_CHANNELS)
+        self.fit = np.roll(self.fit, -best)  # relative to the new shift in force
         return event
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "shift": self.shift,
             "cusum": self.cusum.tolist(),
+            "fit": None if self.fit is None else self.fit.tolist(),
             "block": [row.tolist() for row in self.block],
             "tick": self.tick,
         }
@@ -221,6 +290,8 @@ class ArmbandAligner:
     def restore(self, data: dict[str, Any]) -> None:
         self.shift = int(data["shift"]) % EMG_CHANNELS
         self.cusum = np.array(data["cusum"], dtype=np.float64)
+        fit = data.get("fit")  # absent in snapshots taken before the fit gate
+        self.fit = None if fit is None else np.array(fit, dtype=np.float64)
         self.block = [np.array(row, dtype=np.float64) for row in data["block"]]
         self.tick = int(data["tick"])
 

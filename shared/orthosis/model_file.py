@@ -80,6 +80,9 @@ class AlignmentDocument(BaseModel):
     separation_nats: list[float] = Field(min_length=EMG_CHANNELS, max_length=EMG_CHANNELS)
     shift: int = Field(0, ge=0, lt=EMG_CHANNELS, description="electrodes turned back, in force")
     realignments: int = Field(0, ge=0)
+    # The fit gate's per-tick level (armband_alignment); None: no gate (also every document
+    # written before the gate existed).
+    fit_level_nats: float | None = None
 
     @model_validator(mode="after")
     def _shapes(self) -> AlignmentDocument:
@@ -108,6 +111,7 @@ class AlignmentDocument(BaseModel):
             mean=np.asarray(standardiser.mean),
             scale=np.asarray(standardiser.scale),
             separation=np.array(self.separation_nats, dtype=np.float64),
+            fit_level=-np.inf if self.fit_level_nats is None else self.fit_level_nats,
         )
 
 
@@ -122,6 +126,7 @@ def alignment_document(
         precision=model.precision.tolist(),
         floor=model.floor,
         separation_nats=model.separation.tolist(),
+        fit_level_nats=float(model.fit_level) if np.isfinite(model.fit_level) else None,
     )
 
 

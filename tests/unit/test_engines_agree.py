@@ -140,6 +140,7 @@ def rotated_stream(
     n=st.integers(1, 2500),
     block_ticks=st.sampled_from([1, 7, 50]),
     threshold=st.sampled_from([5.0, 50.0, 200.0]),
+    fit_margin=st.sampled_from([None, 0.5, 2.0]),
     rotation=st.integers(0, 7),
     rotate_at=st.floats(0.0, 1.0),
     initial_shift=st.integers(0, 7),
@@ -151,13 +152,16 @@ def test_aligned_streaming_equals_batch(
     n: int,
     block_ticks: int,
     threshold: float,
+    fit_margin: float | None,
     rotation: int,
     rotate_at: float,
     initial_shift: int,
     pool_size: int,
     chunk_ticks: int,
 ) -> None:
-    alignment_settings = AlignmentSettings(block_ticks=block_ticks, threshold_nats=threshold)
+    alignment_settings = AlignmentSettings(
+        block_ticks=block_ticks, threshold_nats=threshold, fit_margin=fit_margin
+    )
     ensemble, alignment, features = rotated_stream(seed, n, rotation, rotate_at, alignment_settings)
     config = AlgorithmConfig(oracle=OracleSettings(pool_size=pool_size, unconfident_entropy=0.3))
     aligned = align_stream(alignment, alignment_settings, features, initial_shift)
@@ -175,8 +179,10 @@ def test_aligned_streaming_equals_batch(
 
 def test_the_aligner_finds_the_rotation_and_never_fires_without_one() -> None:
     """Guards the equality test against passing with no re-alignment at all, and checks the
-    estimate: turning the armband by r electrodes is undone by a shift of −r."""
-    alignment_settings = AlignmentSettings()
+    estimate: turning the armband by r electrodes is undone by a shift of −r. The fit gate is
+    wide here: the simulated drift (drift_scale 0.3) leaves even the right shift's fit at the
+    edge of the default gate (the limitation test below)."""
+    alignment_settings = AlignmentSettings(fit_margin=2.0)
     for rotation in range(8):
         _, alignment, features = rotated_stream(3, 3000, rotation, 0.3, alignment_settings)
         aligned = align_stream(alignment, alignment_settings, features)
@@ -188,9 +194,17 @@ def test_the_aligner_finds_the_rotation_and_never_fires_without_one() -> None:
             assert aligned.realignments[0].tick >= 900  # not before the armband turned
 
 
+def test_the_default_fit_gate_misses_a_turn_on_top_of_strong_drift() -> None:
+    """A known limitation, kept visible: with the simulator's drift the right shift fits no
+    better than the default gate's level, so the turn is not undone."""
+    alignment_settings = AlignmentSettings()
+    _, alignment, features = rotated_stream(3, 3000, 1, 0.3, alignment_settings)
+    assert align_stream(alignment, alignment_settings, features).realignments == ()
+
+
 @pytest.mark.parametrize("split", [1, 49, 50, 951, 1999])
 def test_aligned_restore_mid_stream_continues_identically(split: int) -> None:
-    alignment_settings = AlignmentSettings(threshold_nats=50.0)
+    alignment_settings = AlignmentSettings(threshold_nats=50.0, fit_margin=2.0)
     ensemble, alignment, features = rotated_stream(5, 2000, 3, 0.25, alignment_settings)
     config = AlgorithmConfig(oracle=OracleSettings(pool_size=50))
     reference = DeviceStream(ensemble, config, ArmbandAligner(alignment, alignment_settings))
