@@ -21,8 +21,10 @@ from orthosis.streaming import DeviceStream, InferenceState, OracleState
 from .stream_fixtures import subject_and_ensemble
 
 Runner = Callable[[np.ndarray], list[object]]
-# A short block and a low threshold, so the aligner re-aligns within the short test streams.
-ALIGNMENT = AlignmentSettings(block_ticks=7, threshold_nats=5.0, allowance_nats=0.0)
+# A short block and a low threshold, so the aligner re-aligns within the short test streams;
+# a wide fit gate (still on, so its smoothed fits are part of the round trip), because the
+# simulated drift leaves even the right shift at the edge of the default gate.
+ALIGNMENT = AlignmentSettings(block_ticks=7, threshold_nats=5.0, allowance_nats=0.0, fit_margin=2.0)
 
 
 def alignment_model() -> AlignmentModel:
