@@ -161,7 +161,7 @@ def simulate(
     for block, row in enumerate(evidence):
         absolute = [(shift + j + rotation) % EMG_CHANNELS for j in range(EMG_CHANNELS)]
         fit = smooth_fit(fit, row, block_ticks, settings.fit_smoothing)
-        gain = gated_gain(row[absolute], fit[absolute], fit_level)
+        gain = gated_gain(row[absolute], fit[absolute], fit_level, shift)
         cusum = np.maximum(0.0, cusum + gain - allowance)
         cusum[0] = 0.0
         cusum[blocked] = 0.0

@@ -20,7 +20,8 @@ shape and gain change) from being taken for one: a real turn, undone, restores t
 calibration's own fit, while a shape or gain change fits no shift that well. So a candidate
 gathers evidence only while its smoothed fit (an exponential average over blocks of its
 per-tick log-likelihood) is within ``fit_margin`` calibration spreads of the calibration's
-median block (spread: median less the 5 % quantile of the calibration's own blocks).
+median block (spread: median less the 5 % quantile of the calibration's own blocks). The
+way back to the calibration's orientation is never gated, so a wrong turn is not a trap.
 
 Everything here is element-wise or acts on whole blocks of identical shape, so the streaming
 twin (``ArmbandAligner.step``) and the batch function (``align_stream``) agree bit for bit.
@@ -120,11 +121,15 @@ def fit_gate_level(block_means: Array, fit_margin: float | None) -> float:
     return median - fit_margin * spread
 
 
-def gated_gain(evidence: Array, smoothed_fit: Array, fit_level: float) -> Array:
-    """One block's evidence (8,) for each relative shift against shift 0; a shift whose
-    smoothed per-tick fit (8,) is below the gate's level may lose evidence, never gain it."""
+def gated_gain(evidence: Array, smoothed_fit: Array, fit_level: float, shift: int) -> Array:
+    """One block's evidence (8,) for each relative shift against shift 0, with ``shift`` in
+    force; a shift whose smoothed per-tick fit (8,) is below the gate's level may lose
+    evidence, never gain it. The way back to the calibration's orientation is never gated:
+    the gate guards against leaving it on a poor fit, and must not trap a wrong turn."""
     gain = evidence - evidence[0]
-    result: Array = np.where(smoothed_fit >= fit_level, gain, np.minimum(gain, 0.0))
+    open_ = smoothed_fit >= fit_level
+    open_[(-shift) % EMG_CHANNELS] = True
+    result: Array = np.where(open_, gain, np.minimum(gain, 0.0))
     return result
 
 
@@ -260,7 +265,7 @@ class ArmbandAligner:
         """Fold one block's evidence (8,) into the CUSUM; re-align past the threshold."""
         size = self.settings.block_ticks
         self.fit = smooth_fit(self.fit, evidence, size, self.settings.fit_smoothing)
-        gain = gated_gain(evidence, self.fit, self.model.fit_level)
+        gain = gated_gain(evidence, self.fit, self.model.fit_level, self.shift)
         self.cusum = np.maximum(0.0, self.cusum + gain - self.settings.allowance_nats * size)
         self.cusum[0] = 0.0
         self.cusum[self.model.separation < self.settings.min_separation_nats] = 0.0
