@@ -53,6 +53,22 @@ def readings_of(streams: SimulatedStreams) -> list[Reading]:
     return [reading for _, _, reading in timed]
 
 
+def block_ticks(block_s: float, duration_s: float | None, stop: threading.Event) -> Iterator[int]:
+    """Ticks per generated block of ``block_s``, until ``stop`` or ``duration_s`` of sensor
+    time (None: endless); the last block is cut to what remains."""
+    block = round(block_s * 100)
+    remaining = None if duration_s is None else round(duration_s * 100)
+    while not stop.is_set():
+        if remaining is None:
+            yield block
+            continue
+        if remaining <= 0:
+            return
+        ticks = min(block, remaining)
+        remaining -= ticks
+        yield ticks
+
+
 class SimulatedSource:
     """Subject ``seed``'s session; endless unless ``duration_s`` is given (for the
     abbreviated script the default is the protocol's own length)."""
@@ -71,18 +87,11 @@ class SimulatedSource:
         self._generator = self._subject.generator(script=script, emg_kind=emg_kind)
         if duration_s is None and script == "abbreviated":
             duration_s = self._subject.abbreviated_duration_s
-        self._remaining_ticks = None if duration_s is None else round(duration_s * 100)
+        self._duration_s = duration_s
         self.description = f"simulated subject {seed} ({script}, EMG {emg_kind})"
 
     def readings(self, stop: threading.Event, report: SourceReport) -> Iterator[Reading]:
-        block_ticks = round(BLOCK_S * 100)
-        while not stop.is_set():
-            ticks = block_ticks
-            if self._remaining_ticks is not None:
-                if self._remaining_ticks <= 0:
-                    return
-                ticks = min(ticks, self._remaining_ticks)
-                self._remaining_ticks -= ticks
+        for ticks in block_ticks(BLOCK_S, self._duration_s, stop):
             yield from readings_of(self._generator.next_block(ticks / 100))
 
     def close(self) -> None:
@@ -114,7 +123,7 @@ class CueFollowingSource:
         self._cues: deque[Cue] = deque()
         self._lock = threading.Lock()
         self._calibration_ends_ns: int | None = None  # while following a calibration
-        self._remaining_ticks = None if duration_s is None else round(duration_s * 100)
+        self._duration_s = duration_s
         self.cues_followed = 0
         self.description = f"simulated subject {seed} (following cues, EMG {emg_kind})"
 
@@ -124,14 +133,7 @@ class CueFollowingSource:
             self._cues.append(cue)
 
     def readings(self, stop: threading.Event, report: SourceReport) -> Iterator[Reading]:
-        block_ticks = round(CUE_BLOCK_S * 100)
-        while not stop.is_set():
-            ticks = block_ticks
-            if self._remaining_ticks is not None:
-                if self._remaining_ticks <= 0:
-                    return
-                ticks = min(ticks, self._remaining_ticks)
-                self._remaining_ticks -= ticks
+        for ticks in block_ticks(CUE_BLOCK_S, self._duration_s, stop):
             self._take_up_cues(report)
             block = self._generator.next_block(ticks / 100)
             yield from (r for r in readings_of(block) if not isinstance(r, LabelReading))
