@@ -16,6 +16,7 @@ import json
 import logging
 import threading
 from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
@@ -25,6 +26,7 @@ from orthosis.errors import InvalidInputError, ModelFormatError
 from orthosis.messages import ModelAnnouncement, decode, encode
 from orthosis.model_file import Model, load_model, model_from_dict
 from orthosis_services.bus.entities import undeclare_quietly
+from orthosis_services.bus.errors import InputRejectedError
 from orthosis_services.bus.typed_subscriber import Subscription
 
 logger = logging.getLogger(__name__)
@@ -98,6 +100,33 @@ def is_recalibration(running: Model, candidate: Model) -> bool:
         and theirs.feature_names == mine.feature_names
         and theirs.training != mine.training
     )
+
+
+@dataclass(frozen=True)
+class ModelSwitch:
+    """A newer announced model that may replace the running one between ticks;
+    ``recalibration``: a new lineage (fresh filters and pools), else the same lineage."""
+
+    model: Model
+    recalibration: bool
+
+
+def model_switch(running: Model, announcement: ModelAnnouncement) -> ModelSwitch | None:
+    """What an announcement means to a service running ``running``: None for its own or an
+    older version; ``InputRejectedError`` (``invalid_model``, ``incompatible_model``) for one it
+    must not take up; else the switch."""
+    if announcement.model_version <= running.version:
+        return None
+    try:
+        model = model_of(announcement)
+    except InvalidInputError as error:
+        raise InputRejectedError("invalid_model", str(error)) from None
+    reason = incompatibility(running, model)
+    if reason is None:
+        return ModelSwitch(model, recalibration=False)
+    if is_recalibration(running, model):
+        return ModelSwitch(model, recalibration=True)
+    raise InputRejectedError("incompatible_model", f"model version {model.version}: {reason}")
 
 
 def fetch_announcements(
@@ -267,24 +296,20 @@ def newest_announced_model(
     *,
     stop: threading.Event,
     attempts: int,
-) -> tuple[Model, ModelAnnouncement] | None:
+) -> tuple[ModelSwitch, ModelAnnouncement] | None:
     """The newest model the other services of ``device`` announce that is newer than and
     compatible with ``running`` or a recalibration of it (a restarted service resumes from
     it), or None. Replies that
     are invalid or of another lineage are logged and passed over."""
-    best: tuple[Model, ModelAnnouncement] | None = None
+    best: tuple[ModelSwitch, ModelAnnouncement] | None = None
     for announcement in fetch_announcements(session, device, stop=stop, attempts=attempts):
-        newest = running.version if best is None else best[0].version
-        if announcement.model_version <= newest:
+        if best is not None and announcement.model_version <= best[0].model.version:
             continue
         try:
-            model = model_of(announcement)
-        except InvalidInputError as error:
+            switch = model_switch(running, announcement)
+        except InputRejectedError as error:
             logger.warning("%s: ignoring an announced model: %s", device, error)
             continue
-        reason = incompatibility(running, model)
-        if reason is not None and not is_recalibration(running, model):
-            logger.warning("%s: ignoring announced model %d: %s", device, model.version, reason)
-            continue
-        best = (model, announcement)
+        if switch is not None:
+            best = (switch, announcement)
     return best

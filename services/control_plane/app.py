@@ -66,7 +66,10 @@ def create_app(
     snapshots = Snapshots(store, link, settings)
     calibrations = Calibrations(
         CalibrationDeps(
-            session=session, save_and_deploy=snapshots.save_and_deploy, audit=snapshots.audit
+            session=session,
+            save_and_deploy=snapshots.save_and_deploy,
+            audit=snapshots.audit,
+            present=link.board.services,
         )
     )
 

@@ -11,11 +11,9 @@ from types import MappingProxyType
 
 import zenoh
 
-from orthosis import keys
 from orthosis.errors import InvalidInputError
 from orthosis.model_file import Model
 from orthosis.protocols import ProtocolTiming, ScriptedSession, abbreviated_protocol
-from orthosis_services.bus.channel_pump import ChannelPump
 from orthosis_services.control_plane.auth import Principal
 from orthosis_services.control_plane.calibration_run import (
     ACTIVE_STATES,
@@ -28,7 +26,6 @@ from orthosis_services.control_plane.errors import ControlPlaneError, UnknownDev
 
 # The services a calibration needs: the sensors, and the motor the protocol moves.
 REQUIRED_SERVICES = ("gateway", "motor_bridge")
-PRESENCE_TIMEOUT_S = 1.0
 
 
 def practice_protocol() -> ScriptedSession:
@@ -58,6 +55,9 @@ class CalibrationDeps:
     #                    device, model, name, note, who
     audit: Callable[[Principal, str, str, object, object], None]
     #                who, device, action, before, after
+    # the services holding a liveliness token for a device, as the control plane's one
+    # presence watch has seen them (the same the devices endpoint reports)
+    present: Callable[[str], set[str]]
     protocols: Mapping[str, Callable[[], ScriptedSession]] = field(
         default_factory=lambda: PROTOCOLS
     )
@@ -69,54 +69,11 @@ class CalibrationConflictError(ControlPlaneError):
     a needed service absent); the text says which."""
 
 
-class PresenceBoard:
-    """Which services hold liveliness tokens, per device: a subscription declared on first
-    use (nothing is declared when the app is built), with history, whose pump only updates
-    the board."""
-
-    def __init__(self, session: zenoh.Session) -> None:
-        self._session = session
-        self._present: dict[str, set[str]] = {}
-        self._lock = threading.Lock()
-        self._pump: ChannelPump | None = None
-
-    def services(self, device: str) -> set[str]:
-        with self._lock:
-            if self._pump is None:
-                self._pump = ChannelPump(
-                    self._session.liveliness().declare_subscriber(
-                        keys.ALL_ALIVE, zenoh.handlers.FifoChannel(256), history=True
-                    ),
-                    self._on_change,
-                    name="calibration presence",
-                )
-            return set(self._present.get(device, ()))
-
-    def close(self) -> None:
-        with self._lock:
-            pump, self._pump = self._pump, None
-        if pump is not None:
-            pump.close()
-
-    def _on_change(self, sample: zenoh.Sample) -> None:
-        parts = str(sample.key_expr).split("/")
-        if len(parts) != 4:
-            return
-        device, service = parts[1], parts[3]
-        with self._lock:
-            services = self._present.setdefault(device, set())
-            if sample.kind == zenoh.SampleKind.PUT:
-                services.add(service)
-            else:
-                services.discard(service)
-
-
 class Calibrations:
     """One calibration at a time per device; every device's last one is kept for status."""
 
     def __init__(self, deps: CalibrationDeps) -> None:
         self._deps = deps
-        self._presence = PresenceBoard(deps.session)
         self._runs: dict[str, CalibrationRun] = {}
         self._motor_seq: dict[str, int] = {}
         self._lock = threading.Lock()
@@ -196,27 +153,9 @@ class Calibrations:
             run.cancel()
         for run in runs:
             run.join(timeout_s)
-        self._presence.close()
 
-    def _present(self, device: str, wanted: tuple[str, ...]) -> set[str]:
-        """The services holding a liveliness token for ``device`` (empty for a bad id): as
-        the presence subscription has seen them, else as a liveliness query answers (the
-        subscription's history may not have arrived yet)."""
-        try:
-            selector = keys.alive(device, "*")
-        except InvalidInputError:
-            return set()
-        services = self._presence.services(device)
-        if services and set(wanted) <= services:
-            return services
-        replies = self._deps.session.liveliness().get(selector, timeout=PRESENCE_TIMEOUT_S)
-        for reply in replies:
-            if reply.ok is not None:
-                services.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
-        return services
-
-    def _check_known(self, device: str, wanted: tuple[str, ...] = ()) -> set[str]:
-        present = self._present(device, wanted)
+    def _check_known(self, device: str) -> set[str]:
+        present = self._deps.present(device)
         if not present:
             raise UnknownDeviceError(
                 f"device {device[:80]!r} is unknown: no service serves it on the bus"
@@ -224,7 +163,7 @@ class Calibrations:
         return present
 
     def _check_services(self, device: str) -> None:
-        present = self._check_known(device, REQUIRED_SERVICES)
+        present = self._check_known(device)
         missing = [service for service in REQUIRED_SERVICES if service not in present]
         if missing:
             raise CalibrationConflictError(

@@ -74,6 +74,12 @@ class DeviceStatusBoard:
         with self._lock:
             return sorted(self._devices)
 
+    def services(self, device: str) -> set[str]:
+        """The services holding a liveliness token for ``device`` (empty if never seen)."""
+        with self._lock:
+            state = self._devices.get(device)
+            return set() if state is None else set(state.services)
+
     def presence(self, device: str, service: str, *, alive: bool) -> None:
         with self._lock:
             services = self._device(device).services

@@ -17,7 +17,6 @@ import zenoh
 from orthosis import keys
 from orthosis.algorithm_config import AlgorithmConfig
 from orthosis.armband_alignment import AlignmentModel, shift_emg
-from orthosis.errors import InvalidInputError
 from orthosis.messages import (
     DeviceConfig,
     Event,
@@ -32,11 +31,10 @@ from orthosis.streaming import InferenceState
 from orthosis_services.bus import Delivery, InputRejectedError, Received, TypedPublisher
 from orthosis_services.bus.model_source import (
     ModelQueryable,
+    ModelSwitch,
     announcement_of,
-    incompatibility,
-    is_recalibration,
     model_fingerprint,
-    model_of,
+    model_switch,
 )
 from orthosis_services.inference.oracle_barrier import OracleBarrier, Verdict
 
@@ -126,19 +124,11 @@ class DeviceInference:
 
     def on_model(self, received: Received[ModelAnnouncement]) -> None:
         announcement = received.message
-        if announcement.model_version <= self.model.version:
+        switch = model_switch(self.model, announcement)
+        if switch is None:
             return  # our own version, or an older one answered by a lagging queryable
-        try:
-            model = model_of(announcement)
-        except InvalidInputError as error:
-            raise InputRejectedError("invalid_model", str(error)) from None
-        reason = incompatibility(self.model, model)
-        recalibrated = reason is not None and is_recalibration(self.model, model)
-        if reason is not None and not recalibrated:
-            raise InputRejectedError(
-                "incompatible_model", f"model version {model.version}: {reason}"
-            )
-        self.switch_to(model, announcement)
+        model, recalibrated = switch.model, switch.recalibration
+        self.switch_to(switch, announcement)
         self.event(
             "model_adopted",
             "info",
@@ -153,10 +143,11 @@ class DeviceInference:
             fingerprint=model_fingerprint(model),
         )
 
-    def switch_to(self, model: Model, announcement: ModelAnnouncement) -> None:
+    def switch_to(self, switch: ModelSwitch, announcement: ModelAnnouncement) -> None:
         """Adopt a newer model of the same lineage, or restart with a recalibration: a new
         ensemble on a new standardisation shares no filter history with the old one."""
-        if incompatibility(self.model, model) is None:
+        model = switch.model
+        if not switch.recalibration:
             self.adopt(model, announcement)
             return
         self.model = model

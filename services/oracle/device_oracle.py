@@ -16,17 +16,15 @@ from orthosis import keys
 from orthosis.algorithm_config import OracleSettings
 from orthosis.armband_alignment import ArmbandAligner, Realignment
 from orthosis.ensemble import Ensemble
-from orthosis.errors import InvalidInputError
 from orthosis.messages import DeviceConfig, Event, LearnerOutputs, ModelAnnouncement, OracleStatus
 from orthosis.model_file import Model
 from orthosis.streaming import OracleState
 from orthosis_services.bus import Delivery, InputRejectedError, Received, TypedPublisher
 from orthosis_services.bus.model_source import (
     ModelQueryable,
+    ModelSwitch,
     announcement_of,
-    incompatibility,
-    is_recalibration,
-    model_of,
+    model_switch,
 )
 
 logger = logging.getLogger(__name__)
@@ -116,19 +114,11 @@ class DeviceOracle:
     def on_model(self, received: Received[ModelAnnouncement]) -> None:
         """A newer model announced by someone else (or fetched because we fell behind)."""
         announcement = received.message
-        if announcement.model_version <= self.model.version:
+        switch = model_switch(self.model, announcement)
+        if switch is None:
             return  # our own announcement coming back, or an older model
-        try:
-            model = model_of(announcement)
-        except InvalidInputError as error:
-            raise InputRejectedError("invalid_model", str(error)) from None
-        reason = incompatibility(self.model, model)
-        recalibrated = reason is not None and is_recalibration(self.model, model)
-        if reason is not None and not recalibrated:
-            raise InputRejectedError(
-                "incompatible_model", f"model version {model.version}: {reason}"
-            )
-        self.switch_to(model, announcement)
+        model, recalibrated = switch.model, switch.recalibration
+        self.switch_to(switch, announcement)
         self.event(
             "model_adopted",
             "info",
@@ -139,10 +129,11 @@ class DeviceOracle:
             recalibration=recalibrated,
         )
 
-    def switch_to(self, model: Model, announcement: ModelAnnouncement) -> None:
+    def switch_to(self, switch: ModelSwitch, announcement: ModelAnnouncement) -> None:
         """Adopt a newer model of the same lineage, or restart with a recalibration: samples
         pooled on the old standardisation mean nothing to the new ensemble."""
-        if incompatibility(self.model, model) is None:
+        model = switch.model
+        if not switch.recalibration:
             self.adopt(model, announcement)
             return
         self.model = model
