@@ -125,6 +125,10 @@ class Collector(Generic[M]):
         self._thread.join(5.0)
 
 
+# The type of the ``collect`` fixture, for the tests' annotations.
+Collect = Callable[[str, type[Any]], Collector[Any]]
+
+
 @pytest.fixture
 def collect(session: zenoh.Session) -> Iterator[Callable[[str, type[M]], Collector[M]]]:
     """Factory of collectors on the test session, closed at the end of the test."""

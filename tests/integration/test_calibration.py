@@ -16,7 +16,7 @@ from orthosis import keys
 from orthosis.intents import Intent, MotorCommand
 from orthosis.messages import Cue, Event, IntentMessage, LabelSample, MotorCommandMessage
 from orthosis_services.control_plane.calibration import practice_protocol
-from tests.integration.conftest import Collector, StartService
+from tests.integration.conftest import Collect, StartService
 from tests.integration.control_plane_harness import (
     DEVICE,
     MONITOR_TOKEN,
@@ -29,7 +29,6 @@ from tests.integration.control_plane_harness import (
 
 __all__ = ["model_path", "start_control_plane"]  # fixtures used by the tests below
 
-Collect = Callable[[str, type[Any]], Collector[Any]]
 CALIBRATION = f"/api/devices/{DEVICE}/calibration"
 # The practice protocol takes ~12 s of wall time; training and deployment on two shared cores.
 DONE_TIMEOUT_S = 120.0

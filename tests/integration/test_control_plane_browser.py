@@ -10,14 +10,13 @@ import os
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
 
 import pytest
 
 from orthosis import keys
 from orthosis.messages import Event
 from orthosis_services.control_plane.calibration import practice_protocol
-from tests.integration.conftest import Collector, StartService
+from tests.integration.conftest import Collect, StartService
 from tests.integration.control_plane_harness import (
     DEVICE,
     THERAPIST_TOKEN,
@@ -33,7 +32,6 @@ __all__ = ["model_path", "start_control_plane"]  # fixtures used by the tests be
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
 PAGE_TIMEOUT_S = 60.0
-Collect = Callable[[str, type[Any]], Collector[Any]]
 
 if not (CHROMIUM.exists() and CHROMEDRIVER.exists()):
     pytest.skip(

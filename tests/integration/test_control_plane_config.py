@@ -11,13 +11,12 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import httpx
 
 from orthosis import keys
 from orthosis.messages import Event, IntentMessage
-from tests.integration.conftest import Collector, StartService
+from tests.integration.conftest import Collect, StartService
 from tests.integration.control_plane_harness import (
     DEVICE,
     MONITOR_TOKEN,
@@ -32,7 +31,6 @@ from tests.integration.control_plane_harness import (
 
 __all__ = ["model_path", "start_control_plane"]  # fixtures used by the tests below
 
-Collect = Callable[[str, type[Any]], Collector[Any]]
 CHANGED = {"relax": 0.61, "open": 0.72, "close": 0.83}
 
 

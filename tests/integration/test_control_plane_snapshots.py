@@ -7,10 +7,8 @@ from __future__ import annotations
 import json
 import sqlite3
 import threading
-from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
 
 import httpx
 import zenoh
@@ -26,7 +24,7 @@ from orthosis_services.bus.model_source import (
     model_fingerprint,
     model_of,
 )
-from tests.integration.conftest import Collector, StartService
+from tests.integration.conftest import Collect, StartService
 from tests.integration.control_plane_harness import (
     DEVICE,
     MONITOR_TOKEN,
@@ -41,7 +39,6 @@ from tests.integration.test_oracle import offline, start_oracle
 
 __all__ = ["model_path", "start_control_plane"]  # fixtures used by the tests below
 
-Collect = Callable[[str, type[Any]], Collector[Any]]
 AUTO_EVERY = 2
 
 

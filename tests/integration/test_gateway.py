@@ -45,6 +45,7 @@ from orthosis_services.gateway.serial_source import FileDescriptorStream, Serial
 from orthosis_services.gateway.sources import EmgReading, Reading, ScalarReading
 from tests.integration.conftest import (
     READY_TIMEOUT_S,
+    Collect,
     Collector,
     ServiceProcess,
     StartService,
@@ -52,7 +53,6 @@ from tests.integration.conftest import (
 )
 
 MS = 1_000_000
-Collect = Callable[[str, type[Any]], Collector[Any]]
 
 
 def write_csv(path: Path, rows: int) -> list[dict[str, float]]:

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -36,12 +35,11 @@ from orthosis.model_file import Method, Model, save_model
 from orthosis.recording import ALL_FEATURE_NAMES, Recording
 from orthosis.streaming import DeviceStream, InferenceState
 from orthosis_services.inference.oracle_barrier import OracleBarrier
-from tests.integration.conftest import Collector, StartService
+from tests.integration.conftest import Collect, Collector, StartService
 from tests.unit.stream_fixtures import SyntheticSubject
 
 Array = NDArray[np.float64]
 SequencedT = TypeVar("SequencedT", IntentMessage, LearnerOutputs, OracleStatus)
-Collect = Callable[[str, type[Any]], Collector[Any]]
 MS = 1_000_000
 
 

@@ -12,7 +12,6 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
 
 import pytest
 import zenoh
@@ -31,6 +30,7 @@ from orthosis.messages import (
     encode,
 )
 from tests.integration.conftest import (
+    Collect,
     Collector,
     ServiceProcess,
     StartService,
@@ -40,7 +40,6 @@ from tests.integration.conftest import (
 
 MS = 1_000_000
 RETRACT, EXTEND = MotorCommand.RETRACT_TENDON, MotorCommand.EXTEND_TENDON
-Collect = Callable[[str, type[Any]], Collector[Any]]
 
 
 def intent(

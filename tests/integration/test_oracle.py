@@ -6,9 +6,7 @@ resumes from the oracle's queryable."""
 from __future__ import annotations
 
 import signal
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import zenoh
@@ -24,7 +22,7 @@ from orthosis.messages import (
     encode,
 )
 from orthosis.streaming import DeviceStream, InferenceState, OracleState
-from tests.integration.conftest import Collector, ServiceProcess, StartService
+from tests.integration.conftest import Collect, Collector, ServiceProcess, StartService
 from tests.integration.test_inference import (
     Device,
     Scenario,
@@ -34,8 +32,6 @@ from tests.integration.test_inference import (
     scenario,
     start_inference,
 )
-
-Collect = Callable[[str, type[Any]], Collector[Any]]
 
 
 def start_oracle(

@@ -46,12 +46,11 @@ from orthosis.messages import (
 )
 from orthosis.topic_schemas import JSON_SCHEMA_DIALECT, TOPIC_SCHEMAS
 from orthosis_services.bus import topic_of
-from tests.integration.conftest import Collector, StartService
+from tests.integration.conftest import Collect, Collector, StartService
 from tests.mcap_doctor import assert_doctor_passes
 
 MS = 1_000_000
 CHUNK_SIZE_BYTES = 16 * 1024  # small, so that even this short recording spans several chunks
-Collect = Callable[[str, type[Any]], Collector[Any]]
 
 
 def stream(

@@ -42,10 +42,9 @@ from orthosis_services.gateway.simulated_source import readings_of
 from orthosis_services.gateway.sources import EmgReading, LabelReading, Reading, ScalarReading
 from orthosis_services.standardiser.alignment import SensorTimeAligner
 from orthosis_services.standardiser.device_features import DeviceFeatures
-from tests.integration.conftest import Collector, StartService
+from tests.integration.conftest import Collect, Collector, StartService
 
 MS = 1_000_000
-Collect = Callable[[str, type[Any]], Collector[Any]]
 BLOCK = zenoh.CongestionControl.BLOCK  # the test's own bursts must not be dropped
 
 
