@@ -8,8 +8,8 @@ A service in full (see ``orthosis_services.motor_bridge`` for a real one)::
     import argparse, threading
     import zenoh
     from pydantic_settings import BaseSettings, SettingsConfigDict
-    from orthosis import keys
-    from orthosis.messages import FeatureVector, IntentMessage
+    from orthosis.wire import keys
+    from orthosis.wire.messages import FeatureVector, IntentMessage
     from orthosis_services import bus
 
     class EchoSettings(BaseSettings):

@@ -8,7 +8,7 @@ from typing import Annotated, Any
 from pydantic import AfterValidator, BeforeValidator, Field
 from pydantic_settings import NoDecode
 
-from orthosis.keys import check_device_id
+from orthosis.wire.keys import check_device_id
 
 
 def split_comma_list(value: Any) -> Any:

@@ -14,7 +14,7 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from orthosis.errors import ModelFormatError
-from orthosis.model_file import Model
+from orthosis.model.model_file import Model
 from orthosis_services.bus.device_settings import DeviceIds
 from orthosis_services.bus.model_source import (
     check_model_paths,

@@ -21,10 +21,10 @@ from pathlib import Path
 
 import zenoh
 
-from orthosis import keys
 from orthosis.errors import InvalidInputError, ModelFormatError
-from orthosis.messages import ModelAnnouncement, decode, encode
-from orthosis.model_file import Model, load_model, model_from_dict
+from orthosis.model.model_file import Model, load_model, model_from_dict
+from orthosis.wire import keys
+from orthosis.wire.messages import ModelAnnouncement, decode, encode
 from orthosis_services.bus.entities import undeclare_quietly
 from orthosis_services.bus.errors import InputRejectedError
 from orthosis_services.bus.typed_subscriber import Subscription

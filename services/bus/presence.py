@@ -13,7 +13,7 @@ from types import TracebackType
 
 import zenoh
 
-from orthosis import keys
+from orthosis.wire import keys
 from orthosis_services.bus.channel_pump import ChannelPump
 from orthosis_services.bus.entities import undeclare_quietly
 from orthosis_services.bus.errors import PresenceTimeoutError

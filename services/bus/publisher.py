@@ -1,4 +1,4 @@
-"""Typed publishing of ``orthosis.messages`` with an explicit delivery class per topic.
+"""Typed publishing of ``orthosis.wire.messages`` with an explicit delivery class per topic.
 
 Why the classes are what they are (Zenoh's ``CongestionControl.DEFAULT`` is DROP, and with
 BLOCK a slow subscriber stalls the publisher):
@@ -23,8 +23,8 @@ from typing import Generic, NamedTuple, TypeVar
 
 import zenoh
 
-from orthosis import keys
-from orthosis.messages import Event, Message, encode
+from orthosis.wire import keys
+from orthosis.wire.messages import Event, Message, encode
 from orthosis_services.bus.entities import undeclare_quietly
 
 logger = logging.getLogger(__name__)

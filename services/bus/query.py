@@ -16,7 +16,7 @@ from typing import TypeVar
 
 import zenoh
 
-from orthosis.messages import Message
+from orthosis.wire.messages import Message
 from orthosis_services.bus.typed_subscriber import Subscription
 
 logger = logging.getLogger(__name__)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from pydantic import ValidationError
 
-from orthosis.messages import Event, Message
+from orthosis.wire.messages import Event, Message
 
 logger = logging.getLogger(__name__)
 
@@ -32,7 +32,7 @@ _REASON_OF_ERROR_TYPE = {
 
 
 def invalid_reason(schema: type[Message], payload: bytes) -> str:
-    """The rejection reason of a payload that ``orthosis.messages.decode`` refused.
+    """The rejection reason of a payload that ``orthosis.wire.messages.decode`` refused.
 
     Only called on the failure path, so validating a second time costs nothing in normal flow.
     """

@@ -4,7 +4,7 @@ worker thread, with bad input rejected, counted, logged and reported — never c
 An ``Inbox`` merges any number of subscriptions into one bounded queue; the worker calls
 ``dispatch(timeout_s)``, which waits at most ``timeout_s`` (so a watchdog still runs on time)
 and calls each subscription's handler with a ``Received`` message. Before a handler sees a
-message the inbox has checked: payload size, schema (``orthosis.messages.decode``), that the
+message the inbox has checked: payload size, schema (``orthosis.wire.messages.decode``), that the
 message's ``device`` is the device of the key it arrived on, and — for messages with ``seq``
 — that it is neither duplicated nor out of order per concrete key (``SequenceGuard``). A
 message's ``seq`` is consumed only once its handler accepted it (returned without raising
@@ -32,9 +32,9 @@ from typing import Any, Generic, TypeVar
 
 import zenoh
 
-from orthosis import keys
 from orthosis.errors import InvalidInputError
-from orthosis.messages import Message, decode
+from orthosis.wire import keys
+from orthosis.wire.messages import Message, decode
 from orthosis_services.bus.entities import undeclare_quietly
 from orthosis_services.bus.errors import InputRejectedError
 from orthosis_services.bus.rejections import RejectionReporter, invalid_reason

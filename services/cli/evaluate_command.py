@@ -9,17 +9,17 @@ import math
 import sys
 from pathlib import Path
 
-from orthosis.algorithm_config import Thresholds
+from orthosis.algorithm.algorithm_config import Thresholds
+from orthosis.algorithm.methods import METHODS, OUR_METHODS, parse_method
 from orthosis.datasets.recording_source import SOURCE_HELP
 from orthosis.errors import OrthosisError
-from orthosis.evaluation import (
+from orthosis.model.model_file import Method, load_model
+from orthosis.studies.evaluation import (
     EvaluationRow,
     evaluate,
     evaluate_model,
     summarise,
 )
-from orthosis.methods import METHODS, OUR_METHODS, parse_method
-from orthosis.model_file import Method, load_model
 from orthosis_services.recordings.mcap_recording import load_any_recording as load_recording
 
 DATA_ROOT = Path(__file__).resolve().parents[2].parent / "shared" / "data"

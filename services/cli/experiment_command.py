@@ -1,6 +1,6 @@
-"""``orthosis experiment``: the paper's study on synthetic subjects (``orthosis.experiment``).
-Writes Table II as Markdown and JSON and Fig. 3 as a PNG into the output folder, and prints
-the Markdown."""
+"""``orthosis experiment``: the paper's study on synthetic subjects
+(``orthosis.studies.experiment``). Writes Table II as Markdown and JSON and Fig. 3 as a PNG
+into the output folder, and prints the Markdown."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from orthosis.drift_effects import SimulatorEffects
 from orthosis.errors import InvalidInputError
-from orthosis.experiment import ExperimentConfig, check_figure_choice, run_experiment
-from orthosis.experiment_figure import write_figure_3
-from orthosis.experiment_report import json_document, markdown_report
+from orthosis.sim.drift_effects import SimulatorEffects
+from orthosis.studies.experiment import ExperimentConfig, check_figure_choice, run_experiment
+from orthosis.studies.experiment_report import json_document, markdown_report
+from orthosis_services.cli.experiment_figure import write_figure_3
 
 DEFAULT_OUTPUT_DIR = Path("artefacts") / "experiment"
 TABLE_MARKDOWN, TABLE_JSON, FIGURE_PNG = "table2.md", "table2.json", "fig3-synthetic.png"

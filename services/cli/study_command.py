@@ -1,4 +1,4 @@
-"""``orthosis study real``: the real-data study of issue 4 (``orthosis.real_data_study``) as
+"""``orthosis study real``: the real-data study of issue 4 (``orthosis.studies.real_data_study``) as
 Markdown tables on stdout, optionally also written as a Markdown report and a JSON document."""
 
 from __future__ import annotations
@@ -11,11 +11,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from orthosis.alignment_selection import select
+from orthosis.algorithm.methods import OUR_METHODS
 from orthosis.errors import OrthosisError
-from orthosis.experiment import ExperimentConfig
-from orthosis.methods import OUR_METHODS
-from orthosis.real_data_study import (
+from orthosis.studies.alignment_selection import select
+from orthosis.studies.experiment import ExperimentConfig
+from orthosis.studies.real_data_study import (
     DATASETS,
     REFERENCES,
     Protocol,
@@ -102,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_alignment_selection(data: Path, *, with_synthetic: bool) -> int:
-    """The grid of ``orthosis.alignment_selection`` as a Markdown table, the choice last."""
+    """The grid of ``orthosis.studies.alignment_selection`` as a Markdown table, the choice last."""
     if not (data / "myodisco").is_dir():
         print(f"orthosis study alignment: no MyoDisCo folder under {data}", file=sys.stderr)
         return 2

@@ -7,10 +7,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from orthosis.algorithm_config import AlgorithmConfig
+from orthosis.algorithm.algorithm_config import AlgorithmConfig
+from orthosis.algorithm.methods import METHODS, SUPERVISED_EMG, train
 from orthosis.errors import OrthosisError
-from orthosis.methods import METHODS, SUPERVISED_EMG, train
-from orthosis.model_file import save_model
+from orthosis.model.model_file import save_model
 from orthosis_services.cli.evaluate_command import (
     parse_method_argument,
     parse_subsets,

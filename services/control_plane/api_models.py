@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from orthosis.algorithm_config import OracleSettings, Thresholds
+from orthosis.algorithm.algorithm_config import OracleSettings, Thresholds
 
 Watchdog = Literal["ok", "holding", "override", "calibration", "unknown"]
 # Names, not the wire's integers: the page and scripts read them.

@@ -12,7 +12,7 @@ from types import MappingProxyType
 import zenoh
 
 from orthosis.errors import InvalidInputError
-from orthosis.model_file import Model
+from orthosis.model.model_file import Model
 from orthosis.protocols import ProtocolTiming, ScriptedSession, abbreviated_protocol
 from orthosis_services.control_plane.auth import Principal
 from orthosis_services.control_plane.calibration_run import (

@@ -1,7 +1,8 @@
 """What a calibration records: the device's sensor samples as they arrive (with the device's
 sensor clock estimated from them) and, at the end, the labelled recording they make on the
-100 Hz tick grid — the same feature stage (``orthosis.features.assemble_features``) the live
-standardiser runs, labelled by the cue in force at each tick."""
+100 Hz tick grid — the same feature stage
+(``orthosis.features.feature_stage.assemble_features``) the live standardiser runs, labelled
+by the cue in force at each tick."""
 
 from __future__ import annotations
 
@@ -11,13 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from orthosis.algorithm_config import TICK_PERIOD_NS
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 from orthosis.errors import InvalidInputError
-from orthosis.features import EmgKind, FeatureSpec, SampleStream, assemble_features
+from orthosis.features.feature_stage import EmgKind, FeatureSpec, SampleStream, assemble_features
 from orthosis.intents import Intent
-from orthosis.keys import Modality
-from orthosis.messages import EmgSample, JointAngleSample, MotorPositionSample, PressureSample
 from orthosis.recording import Recording
+from orthosis.wire.keys import Modality
+from orthosis.wire.messages import EmgSample, JointAngleSample, MotorPositionSample, PressureSample
 from orthosis_services.bus import InputRejectedError, Received
 
 # Fewer ticks than this of a class (0.5 s) cannot train its discriminant.

@@ -9,9 +9,9 @@ import time
 
 import zenoh
 
-from orthosis import keys
 from orthosis.intents import INITIAL_MOTOR_COMMAND, MotorCommand
-from orthosis.messages import CalibrationMotorCommand
+from orthosis.wire import keys
+from orthosis.wire.messages import CalibrationMotorCommand
 from orthosis_services.bus import Delivery, TypedPublisher
 
 HEARTBEAT_S = 0.02

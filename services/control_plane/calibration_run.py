@@ -17,12 +17,16 @@ from enum import StrEnum
 
 import zenoh
 
-from orthosis import keys
-from orthosis.algorithm_config import AlgorithmConfig
+from orthosis.algorithm.algorithm_config import AlgorithmConfig
+from orthosis.algorithm.methods import train
 from orthosis.errors import OrthosisError
 from orthosis.intents import Intent, MotorCommand
-from orthosis.keys import Modality
-from orthosis.messages import (
+from orthosis.model.model_file import Method, Model
+from orthosis.protocols import ProtocolStep, ScriptedSession
+from orthosis.recording import Recording
+from orthosis.wire import keys
+from orthosis.wire.keys import Modality
+from orthosis.wire.messages import (
     Cue,
     EmgSample,
     JointAngleSample,
@@ -30,10 +34,6 @@ from orthosis.messages import (
     MotorPositionSample,
     PressureSample,
 )
-from orthosis.methods import train
-from orthosis.model_file import Method, Model
-from orthosis.protocols import ProtocolStep, ScriptedSession
-from orthosis.recording import Recording
 from orthosis_services.bus import (
     Delivery,
     EventPublisher,

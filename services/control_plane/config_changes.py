@@ -7,9 +7,9 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 
-from orthosis.algorithm_config import OracleSettings, Thresholds
+from orthosis.algorithm.algorithm_config import OracleSettings, Thresholds
 from orthosis.errors import InvalidInputError
-from orthosis.messages import DeviceConfig
+from orthosis.wire.messages import DeviceConfig
 from orthosis_services.bus.model_source import model_of
 from orthosis_services.control_plane.api_models import ConfigApplied, ConfigView
 from orthosis_services.control_plane.auth import Principal

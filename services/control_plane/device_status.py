@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import cast
 
 from orthosis.intents import Intent, MotorCommand
-from orthosis.messages import Event, IntentMessage, MotorCommandMessage
+from orthosis.wire.messages import Event, IntentMessage, MotorCommandMessage
 from orthosis_services.control_plane.api_models import (
     DeviceStatus,
     IntentName,

@@ -13,9 +13,10 @@ from contextlib import contextmanager
 
 import zenoh
 
-from orthosis import keys
 from orthosis.errors import InvalidInputError
-from orthosis.messages import (
+from orthosis.model.model_file import Model
+from orthosis.wire import keys
+from orthosis.wire.messages import (
     DeviceConfig,
     Event,
     IntentMessage,
@@ -23,7 +24,6 @@ from orthosis.messages import (
     MotorCommandMessage,
     encode,
 )
-from orthosis.model_file import Model
 from orthosis_services.bus import (
     Delivery,
     EventPublisher,

@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from orthosis.errors import InvalidInputError, ModelFormatError
-from orthosis.messages import DeviceConfig, decode, encode
-from orthosis.model_file import Model, model_from_dict
+from orthosis.model.model_file import Model, model_from_dict
+from orthosis.wire.messages import DeviceConfig, decode, encode
 from orthosis_services.control_plane.errors import (
     ControlPlaneError,
     CorruptSnapshotError,

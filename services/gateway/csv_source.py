@@ -12,15 +12,15 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis.algorithm_config import TICK_PERIOD_NS
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 from orthosis.datasets.roam_csv import (
     JOINT_ANGLE_COLUMNS,
     PRESSURE_COLUMNS,
     load_roam_csv,
 )
 from orthosis.intents import Intent
-from orthosis.keys import Modality
 from orthosis.recording import EMG_FEATURE_NAMES
+from orthosis.wire.keys import Modality
 from orthosis_services.gateway.sources import (
     EmgReading,
     LabelReading,

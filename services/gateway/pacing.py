@@ -16,7 +16,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from orthosis.algorithm_config import TICK_PERIOD_NS
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 
 
 class RealtimePacer:

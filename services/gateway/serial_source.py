@@ -14,8 +14,8 @@ import tty
 from collections.abc import Iterator
 from typing import Protocol
 
-from orthosis.features import EmgKind
-from orthosis.keys import Modality
+from orthosis.features.feature_stage import EmgKind
+from orthosis.wire.keys import Modality
 from orthosis_services.gateway.serial_protocol import (
     SEQ_MODULUS,
     Frame,

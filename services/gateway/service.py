@@ -13,9 +13,9 @@ from typing import Any, Literal
 
 import zenoh
 
-from orthosis import keys
-from orthosis.keys import Modality
-from orthosis.messages import (
+from orthosis.wire import keys
+from orthosis.wire.keys import Modality
+from orthosis.wire.messages import (
     Cue,
     EmgSample,
     Event,

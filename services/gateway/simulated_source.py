@@ -1,4 +1,4 @@
-"""The simulated subject (``orthosis.simulation``) as a sensor source, streamed block by
+"""The simulated subject (``orthosis.sim.simulated_subject``) as a sensor source, streamed block by
 block so that a free session can run for ever with constant memory; or following the
 calibration cues on the bus, so that a calibration runs end to end against it."""
 
@@ -11,13 +11,13 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from orthosis.algorithm_config import TICK_PERIOD_NS
-from orthosis.features import EmgKind
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
+from orthosis.features.feature_stage import EmgKind
 from orthosis.intents import Intent
-from orthosis.keys import Modality
-from orthosis.messages import Cue
 from orthosis.protocols import CUES, NS_PER_S, Condition, ProtocolStep, free_steps
-from orthosis.simulation import Script, SimulatedStreams, SimulatedSubject
+from orthosis.sim.simulated_subject import Script, SimulatedStreams, SimulatedSubject
+from orthosis.wire.keys import Modality
+from orthosis.wire.messages import Cue
 from orthosis_services.gateway.sources import (
     EmgReading,
     LabelReading,

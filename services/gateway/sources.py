@@ -8,9 +8,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Protocol
 
-from orthosis.features import EmgKind
+from orthosis.features.feature_stage import EmgKind
 from orthosis.intents import Intent
-from orthosis.keys import Modality
+from orthosis.wire.keys import Modality
 
 
 @dataclass(frozen=True)

@@ -14,10 +14,12 @@ from typing import Any, Literal
 import numpy as np
 import zenoh
 
-from orthosis import keys
-from orthosis.algorithm_config import AlgorithmConfig
-from orthosis.armband_alignment import AlignmentModel, shift_emg
-from orthosis.messages import (
+from orthosis.algorithm.algorithm_config import AlgorithmConfig
+from orthosis.algorithm.armband_alignment import AlignmentModel, shift_emg
+from orthosis.algorithm.streaming import InferenceState
+from orthosis.model.model_file import Model
+from orthosis.wire import keys
+from orthosis.wire.messages import (
     DeviceConfig,
     Event,
     FeatureVector,
@@ -26,8 +28,6 @@ from orthosis.messages import (
     ModelAnnouncement,
     OracleStatus,
 )
-from orthosis.model_file import Model
-from orthosis.streaming import InferenceState
 from orthosis_services.bus import Delivery, InputRejectedError, Received, TypedPublisher
 from orthosis_services.bus.model_source import (
     ModelQueryable,

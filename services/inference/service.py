@@ -13,14 +13,14 @@ from collections.abc import Callable
 
 import zenoh
 
-from orthosis import keys
-from orthosis.messages import (
+from orthosis.model.model_file import Model
+from orthosis.wire import keys
+from orthosis.wire.messages import (
     DeviceConfig,
     FeatureVector,
     ModelAnnouncement,
     OracleStatus,
 )
-from orthosis.model_file import Model
 from orthosis_services.bus import (
     EventPublisher,
     Inbox,

@@ -8,8 +8,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from orthosis.methods import train
-from orthosis.model_file import Method, Model, load_model, save_model
+from orthosis.algorithm.methods import train
+from orthosis.model.model_file import Method, Model, load_model, save_model
 
 logger = logging.getLogger(__name__)
 
@@ -35,7 +35,7 @@ def train_default_model(models_dir: Path, seed: int) -> ProvidedModel:
     as ``models_dir/default-seed<seed>.json``. Retrained on every start: it is deterministic
     in the seed and the software, so a cached file could only ever be stale."""
     # Imported here: only needed without --model.
-    from orthosis.simulation import calibration_recording  # noqa: PLC0415
+    from orthosis.sim.simulated_subject import calibration_recording  # noqa: PLC0415
 
     started = time.monotonic()
     recording = calibration_recording(seed)

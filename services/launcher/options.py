@@ -9,7 +9,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from orthosis.keys import check_device_id
+from orthosis.wire.keys import check_device_id
 from orthosis_services.bus import DEFAULT_ENDPOINT, BusSettings
 from orthosis_services.launcher.service_plan import SERVICES, parse_services
 from orthosis_services.launcher.state_dir import default_state_dir

@@ -7,9 +7,9 @@ import queue
 
 import zenoh
 
-from orthosis import keys
 from orthosis.errors import InvalidInputError
-from orthosis.messages import Event, decode
+from orthosis.wire import keys
+from orthosis.wire.messages import Event, decode
 from orthosis_services.bus.channel_pump import ChannelPump
 
 

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from orthosis import keys
+from orthosis.wire import keys
 from orthosis_services.launcher.process_group import ChildSpec
 
 # In pipeline order. The names are the packages (``orthosis_services.<name>``) and the

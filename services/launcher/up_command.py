@@ -26,7 +26,7 @@ from pathlib import Path
 import zenoh
 
 from orthosis.errors import OrthosisError
-from orthosis.messages import Event
+from orthosis.wire.messages import Event
 from orthosis_services.bus import (
     DEFAULT_ENDPOINT,
     BusSettings,

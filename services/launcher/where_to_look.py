@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import shlex
 
-from orthosis import keys
-from orthosis.topic_schemas import TOPIC_SCHEMAS
+from orthosis.wire import keys
+from orthosis.wire.topic_schemas import TOPIC_SCHEMAS
 from orthosis_services.launcher.control_plane_access import ControlPlaneAccess
 from orthosis_services.launcher.default_model import ProvidedModel
 from orthosis_services.launcher.options import LaunchOptions

@@ -14,8 +14,8 @@ from collections.abc import Iterable
 
 import zenoh
 
-from orthosis import keys
-from orthosis.messages import ModelAnnouncement, encode
+from orthosis.wire import keys
+from orthosis.wire.messages import ModelAnnouncement, encode
 from orthosis_services.bus import Subscription
 from orthosis_services.bus.model_source import fetch_announcements
 

@@ -62,7 +62,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from orthosis.intents import INITIAL_MOTOR_COMMAND, MotorCommand, next_motor_command
-from orthosis.messages import CalibrationMotorCommand, IntentMessage, Override
+from orthosis.wire.messages import CalibrationMotorCommand, IntentMessage, Override
 from orthosis_services.motor_bridge.motor_driver import MotorReading
 
 Source = Literal["classifier", "override", "watchdog", "calibration"]

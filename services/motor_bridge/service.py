@@ -20,8 +20,8 @@ from collections.abc import Callable
 
 import zenoh
 
-from orthosis import keys
-from orthosis.messages import (
+from orthosis.wire import keys
+from orthosis.wire.messages import (
     CalibrationMotorCommand,
     Event,
     FeatureVector,

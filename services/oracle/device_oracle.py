@@ -12,13 +12,19 @@ from typing import Any, Literal
 import numpy as np
 import zenoh
 
-from orthosis import keys
-from orthosis.algorithm_config import OracleSettings
-from orthosis.armband_alignment import ArmbandAligner, Realignment
-from orthosis.ensemble import Ensemble
-from orthosis.messages import DeviceConfig, Event, LearnerOutputs, ModelAnnouncement, OracleStatus
-from orthosis.model_file import Model
-from orthosis.streaming import OracleState
+from orthosis.algorithm.algorithm_config import OracleSettings
+from orthosis.algorithm.armband_alignment import ArmbandAligner, Realignment
+from orthosis.algorithm.ensemble import Ensemble
+from orthosis.algorithm.streaming import OracleState
+from orthosis.model.model_file import Model
+from orthosis.wire import keys
+from orthosis.wire.messages import (
+    DeviceConfig,
+    Event,
+    LearnerOutputs,
+    ModelAnnouncement,
+    OracleStatus,
+)
 from orthosis_services.bus import Delivery, InputRejectedError, Received, TypedPublisher
 from orthosis_services.bus.model_source import (
     ModelQueryable,

@@ -11,9 +11,9 @@ import threading
 
 import zenoh
 
-from orthosis import keys
-from orthosis.messages import DeviceConfig, LearnerOutputs, ModelAnnouncement
-from orthosis.model_file import Model
+from orthosis.model.model_file import Model
+from orthosis.wire import keys
+from orthosis.wire.messages import DeviceConfig, LearnerOutputs, ModelAnnouncement
 from orthosis_services.bus import (
     EventPublisher,
     Inbox,

@@ -12,8 +12,8 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 import orthosis
-from orthosis.messages import Message
-from orthosis.topic_schemas import json_schema_bytes, schema_name
+from orthosis.wire.messages import Message
+from orthosis.wire.topic_schemas import json_schema_bytes, schema_name
 from orthosis_services.bus import ServiceError
 from orthosis_services.recorder.settings import Compression
 

@@ -12,7 +12,7 @@ import datetime
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
-from orthosis.messages import DeviceConfig, Message, ModelAnnouncement
+from orthosis.wire.messages import DeviceConfig, Message, ModelAnnouncement
 from orthosis_services.recorder.recording_file import RecordingFile, create_output
 from orthosis_services.recorder.settings import RecorderSettings
 

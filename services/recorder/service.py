@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import zenoh
 
-from orthosis import keys
 from orthosis.errors import InvalidInputError
-from orthosis.messages import Event, decode
-from orthosis.topic_schemas import schema_of_topic
+from orthosis.wire import keys
+from orthosis.wire.messages import Event, decode
+from orthosis.wire.topic_schemas import schema_of_topic
 from orthosis_services.bus import EventPublisher, Presence, RejectionReporter, topic_of
 from orthosis_services.bus.channel_pump import ChannelPump
 from orthosis_services.bus.rejections import invalid_reason

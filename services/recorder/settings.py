@@ -9,7 +9,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from orthosis import keys
+from orthosis.wire import keys
 from orthosis_services.bus.device_settings import DeviceIds, split_comma_list
 
 Compression = Literal["zstd", "lz4", "none"]

@@ -23,15 +23,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import orthosis
-from orthosis import keys
 from orthosis.datasets.gesture_streams import RAW_SAMPLE_PERIOD_NS, Hold, crossfade
 from orthosis.datasets.myoarmband import is_myoarmband_session, myoarmband_session_holds
 from orthosis.datasets.myodisco import is_myodisco_session, myodisco_session_holds
 from orthosis.datasets.recording_source import SourceSelector, parse_source
 from orthosis.errors import InvalidInputError
 from orthosis.intents import Intent
-from orthosis.keys import Modality
-from orthosis.messages import (
+from orthosis.wire import keys
+from orthosis.wire.keys import Modality
+from orthosis.wire.messages import (
     EmgSample,
     JointAngleSample,
     LabelSample,

@@ -22,10 +22,10 @@ from mcap.records import Channel, DataEnd, Footer, Header, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 
-from orthosis import keys
 from orthosis.errors import InvalidInputError
-from orthosis.messages import SCHEMA_VERSION, Message, decode
-from orthosis.topic_schemas import schema_name, schema_of_topic
+from orthosis.wire import keys
+from orthosis.wire.messages import SCHEMA_VERSION, Message, decode
+from orthosis.wire.topic_schemas import schema_name, schema_of_topic
 from orthosis_services.recordings.errors import (
     REPAIR_HINT,
     DamagedRecordingError,

@@ -3,7 +3,7 @@ samples go through the same streaming feature stage as in the live standardiser,
 offline evaluation of a recording sees exactly the ticks the pipeline saw.
 
 A source is ``FILE.mcap`` or ``FILE.mcap#device=ID`` (needed when the file holds several
-devices); anything else is handed to ``orthosis.evaluation.load_recording``.
+devices); anything else is handed to ``orthosis.studies.evaluation.load_recording``.
 """
 
 from __future__ import annotations
@@ -16,9 +16,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orthosis.errors import InvalidInputError
-from orthosis.feature_assembler import FeatureAssembler
-from orthosis.features import FeatureSpec
-from orthosis.messages import (
+from orthosis.features.feature_assembler import FeatureAssembler
+from orthosis.features.feature_stage import FeatureSpec
+from orthosis.recording import Recording
+from orthosis.wire.messages import (
     EmgSample,
     JointAngleSample,
     LabelSample,
@@ -26,7 +27,6 @@ from orthosis.messages import (
     PressureSample,
     SensorMessage,
 )
-from orthosis.recording import Recording
 from orthosis_services.recordings.errors import RecordingsError
 from orthosis_services.recordings.mcap_reader import McapContents, RecordedMessage, read_mcap
 
@@ -158,11 +158,11 @@ def is_mcap_source(source: str | os.PathLike[str]) -> bool:
 
 def load_any_recording(source: str | os.PathLike[str]) -> Recording:
     """What ``orthosis evaluate`` and ``train`` read: an MCAP recording, or any source
-    ``orthosis.evaluation.load_recording`` knows (lab CSV, data-set folders, selectors)."""
+    ``orthosis.studies.evaluation.load_recording`` knows (lab CSV, data-set folders, selectors)."""
     if is_mcap_source(source):
         return load_mcap_recording(source)
     # Imported here: the evaluator pulls in scipy.stats (~5 s of start-up without bytecode
     # caches), which the replay, a user of this module, never needs.
-    from orthosis.evaluation import load_recording  # noqa: PLC0415
+    from orthosis.studies.evaluation import load_recording  # noqa: PLC0415
 
     return load_recording(os.fspath(source))

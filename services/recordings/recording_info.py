@@ -9,7 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from orthosis.messages import (
+from orthosis.studies.metrics import motor_command_accuracy
+from orthosis.wire.messages import (
     IntentMessage,
     LabelSample,
     Message,
@@ -17,7 +18,6 @@ from orthosis.messages import (
     MotorCommandMessage,
     SensorMessage,
 )
-from orthosis.metrics import motor_command_accuracy
 from orthosis_services.recordings.mcap_reader import McapContents
 
 

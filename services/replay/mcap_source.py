@@ -7,8 +7,8 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterator
 
-from orthosis.keys import Modality
-from orthosis.messages import (
+from orthosis.wire.keys import Modality
+from orthosis.wire.messages import (
     EmgSample,
     JointAngleSample,
     LabelSample,

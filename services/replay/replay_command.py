@@ -15,8 +15,8 @@ import logging
 import sys
 from pathlib import Path
 
-from orthosis import keys
 from orthosis.errors import InvalidInputError
+from orthosis.wire import keys
 from orthosis_services.bus import (
     add_bus_arguments,
     bus_settings_from_args,

@@ -7,7 +7,7 @@ import argparse
 import logging
 
 from orthosis.errors import ModelFormatError
-from orthosis.model_file import load_model
+from orthosis.model.model_file import load_model
 from orthosis_services.bus import (
     add_service_arguments,
     parse_service_settings,

@@ -19,10 +19,11 @@ from typing import Any, Literal
 import numpy as np
 
 from orthosis.errors import InvalidInputError
-from orthosis.feature_assembler import FeatureAssembler
-from orthosis.features import EmgKind, FeatureSpec
-from orthosis.keys import Modality
-from orthosis.messages import (
+from orthosis.features.feature_assembler import FeatureAssembler
+from orthosis.features.feature_stage import EmgKind, FeatureSpec
+from orthosis.model.model_file import Model
+from orthosis.wire.keys import Modality
+from orthosis.wire.messages import (
     EmgSample,
     FeatureVector,
     JointAngleSample,
@@ -30,7 +31,6 @@ from orthosis.messages import (
     PressureSample,
     SensorMessage,
 )
-from orthosis.model_file import Model
 from orthosis_services.bus import InputRejectedError
 from orthosis_services.standardiser.alignment import SensorTimeAligner
 

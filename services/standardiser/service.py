@@ -13,10 +13,11 @@ from typing import Any
 
 import zenoh
 
-from orthosis import keys
 from orthosis.errors import ModelFormatError
-from orthosis.keys import Modality
-from orthosis.messages import (
+from orthosis.model.model_file import Model, model_from_dict
+from orthosis.wire import keys
+from orthosis.wire.keys import Modality
+from orthosis.wire.messages import (
     EmgSample,
     Event,
     FeatureVector,
@@ -26,7 +27,6 @@ from orthosis.messages import (
     PressureSample,
     SensorMessage,
 )
-from orthosis.model_file import Model, model_from_dict
 from orthosis_services.bus import (
     Delivery,
     EventPublisher,

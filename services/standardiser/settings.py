@@ -9,7 +9,7 @@ from typing import Literal
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from orthosis.features import DEFAULT_ENVELOPE_WINDOW_SAMPLES
+from orthosis.features.feature_stage import DEFAULT_ENVELOPE_WINDOW_SAMPLES
 from orthosis_services.bus.device_settings import DeviceIds
 
 

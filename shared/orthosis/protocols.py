@@ -25,7 +25,7 @@ from types import MappingProxyType
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis.algorithm_config import TICK_PERIOD_NS
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 from orthosis.intents import Intent, MotorCommand
 
 NS_PER_S = 1_000_000_000

@@ -26,12 +26,12 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from orthosis.algorithm_config import AlgorithmConfig  # noqa: E402
-from orthosis.batch import run_stream  # noqa: E402
+from orthosis.algorithm.algorithm_config import AlgorithmConfig  # noqa: E402
+from orthosis.algorithm.batch import run_stream  # noqa: E402
+from orthosis.algorithm.ensemble import Ensemble, random_subsets  # noqa: E402
+from orthosis.algorithm.methods import train  # noqa: E402
+from orthosis.algorithm.streaming import DeviceStream  # noqa: E402
 from orthosis.datasets.roam_csv import load_roam_csv  # noqa: E402
-from orthosis.ensemble import Ensemble, random_subsets  # noqa: E402
-from orthosis.methods import train  # noqa: E402
-from orthosis.streaming import DeviceStream  # noqa: E402
 from tests.unit.stream_fixtures import subject_and_ensemble  # noqa: E402
 
 LAB = (

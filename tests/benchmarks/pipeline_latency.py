@@ -27,13 +27,17 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from orthosis import keys
-from orthosis.algorithm_config import TICK_PERIOD_NS
-from orthosis.feature_assembler import FeatureAssembler
-from orthosis.features import FeatureSpec, SampleStream
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
+from orthosis.algorithm.methods import train
+from orthosis.algorithm.streaming import InferenceState, OracleState
+from orthosis.features.feature_assembler import FeatureAssembler
+from orthosis.features.feature_stage import FeatureSpec, SampleStream
 from orthosis.intents import INITIAL_MOTOR_COMMAND, next_motor_command
-from orthosis.keys import Modality
-from orthosis.messages import (
+from orthosis.model.model_file import Model, save_model
+from orthosis.sim.simulated_subject import SimulatedStreams, SimulatedSubject, calibration_recording
+from orthosis.wire import keys
+from orthosis.wire.keys import Modality
+from orthosis.wire.messages import (
     EmgSample,
     JointAngleSample,
     MotorPositionSample,
@@ -41,10 +45,6 @@ from orthosis.messages import (
     SensorMessage,
     encode,
 )
-from orthosis.methods import train
-from orthosis.model_file import Model, save_model
-from orthosis.simulation import SimulatedStreams, SimulatedSubject, calibration_recording
-from orthosis.streaming import InferenceState, OracleState
 from orthosis_services.bus import BusSettings, make_zenoh_config, wait_for_presence
 from orthosis_services.launcher.process_group import ChildSpec, ProcessGroup, RestartPolicy
 from tests.integration.conftest import free_port

@@ -23,9 +23,9 @@ from pathlib import Path
 
 import zenoh
 
-from orthosis import keys
 from orthosis.intents import Intent, MotorCommand
-from orthosis.messages import (
+from orthosis.wire import keys
+from orthosis.wire.messages import (
     EmgSample,
     FeatureVector,
     IntentMessage,
@@ -38,7 +38,7 @@ from orthosis.messages import (
     decode,
     encode,
 )
-from orthosis.topic_schemas import schema_of_topic
+from orthosis.wire.topic_schemas import schema_of_topic
 from orthosis_services.bus import BusSettings, make_zenoh_config, wait_for_presence
 from orthosis_services.recorder.recording_file import RecordingFile, create_output
 from orthosis_services.recordings.mcap_reader import read_mcap

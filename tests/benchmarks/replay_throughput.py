@@ -27,13 +27,13 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from orthosis import keys
-from orthosis.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.algorithm.methods import train
 from orthosis.datasets.roam_csv import load_roam_csv
-from orthosis.evaluation import run_model
-from orthosis.messages import MotorCommandMessage, decode
-from orthosis.methods import train
-from orthosis.model_file import save_model
+from orthosis.model.model_file import save_model
+from orthosis.studies.evaluation import run_model
+from orthosis.wire import keys
+from orthosis.wire.messages import MotorCommandMessage, decode
 from orthosis_services.bus import BusSettings, make_zenoh_config, wait_for_presence
 from orthosis_services.launcher.process_group import ChildSpec, ProcessGroup, RestartPolicy
 from orthosis_services.recordings.dataset_import import import_source

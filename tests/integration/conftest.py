@@ -21,9 +21,9 @@ from typing import Any, Generic, TypeVar
 import pytest
 import zenoh
 
-from orthosis import keys
 from orthosis.errors import InvalidInputError
-from orthosis.messages import Message, decode
+from orthosis.wire import keys
+from orthosis.wire.messages import Message, decode
 from orthosis_services.bus import (
     BusSettings,
     PresenceTimeoutError,

@@ -12,10 +12,10 @@ from pathlib import Path
 import httpx
 import pytest
 
-from orthosis.algorithm_config import AlgorithmConfig, OracleSettings
-from orthosis.methods import train
-from orthosis.model_file import save_model
-from orthosis.simulation import calibration_recording
+from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.algorithm.methods import train
+from orthosis.model.model_file import save_model
+from orthosis.sim.simulated_subject import calibration_recording
 from tests.integration.conftest import ServiceProcess, StartService, free_port
 
 DEVICE = "d1"

@@ -13,12 +13,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from orthosis import keys
+from orthosis.algorithm.methods import train
 from orthosis.datasets.roam_csv import load_roam_csv
-from orthosis.evaluation import run_model_aligned
-from orthosis.messages import Event, IntentMessage, ModelAnnouncement, MotorCommandMessage
-from orthosis.methods import train
-from orthosis.model_file import Method, model_from_dict, save_model
+from orthosis.model.model_file import Method, model_from_dict, save_model
+from orthosis.studies.evaluation import run_model_aligned
+from orthosis.wire import keys
+from orthosis.wire.messages import Event, IntentMessage, ModelAnnouncement, MotorCommandMessage
 
 from .conftest import Collector, StartService
 from .test_pipeline_lockstep import LAB, truncated_copy

@@ -16,9 +16,16 @@ from typing import Any
 import pytest
 import zenoh
 
-from orthosis import keys
 from orthosis.intents import Intent
-from orthosis.messages import Event, IntentMessage, ModelAnnouncement, MotorState, Override, encode
+from orthosis.wire import keys
+from orthosis.wire.messages import (
+    Event,
+    IntentMessage,
+    ModelAnnouncement,
+    MotorState,
+    Override,
+    encode,
+)
 from orthosis_services import bus
 from tests.integration.conftest import Collector, client_config, free_port
 

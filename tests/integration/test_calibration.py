@@ -12,9 +12,9 @@ from typing import Any
 
 import httpx
 
-from orthosis import keys
 from orthosis.intents import Intent, MotorCommand
-from orthosis.messages import Cue, Event, IntentMessage, LabelSample, MotorCommandMessage
+from orthosis.wire import keys
+from orthosis.wire.messages import Cue, Event, IntentMessage, LabelSample, MotorCommandMessage
 from orthosis_services.control_plane.calibration import practice_protocol
 from tests.integration.conftest import Collect, StartService
 from tests.integration.control_plane_harness import (

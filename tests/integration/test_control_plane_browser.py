@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from orthosis import keys
-from orthosis.messages import Event
+from orthosis.wire import keys
+from orthosis.wire.messages import Event
 from orthosis_services.control_plane.calibration import practice_protocol
 from tests.integration.conftest import Collect, StartService
 from tests.integration.control_plane_harness import (

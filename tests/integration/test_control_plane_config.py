@@ -14,8 +14,8 @@ from pathlib import Path
 
 import httpx
 
-from orthosis import keys
-from orthosis.messages import Event, IntentMessage
+from orthosis.wire import keys
+from orthosis.wire.messages import Event, IntentMessage
 from tests.integration.conftest import Collect, StartService
 from tests.integration.control_plane_harness import (
     DEVICE,

@@ -13,9 +13,9 @@ from pathlib import Path
 import httpx
 import zenoh
 
-from orthosis import keys
-from orthosis.messages import Event, ModelAnnouncement
-from orthosis.model_file import Model, load_model
+from orthosis.model.model_file import Model, load_model
+from orthosis.wire import keys
+from orthosis.wire.messages import Event, ModelAnnouncement
 from orthosis_services.bus import Delivery, Presence, publish
 from orthosis_services.bus.model_source import (
     ModelQueryable,

@@ -10,8 +10,8 @@ from typing import Any
 
 import httpx
 
-from orthosis import keys
-from orthosis.messages import IntentMessage
+from orthosis.wire import keys
+from orthosis.wire.messages import IntentMessage
 from tests.integration.conftest import Collector, StartService
 from tests.integration.control_plane_harness import (
     DEVICE,

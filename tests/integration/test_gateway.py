@@ -19,10 +19,11 @@ import numpy as np
 import pytest
 import zenoh
 
-from orthosis import keys
 from orthosis.intents import MotorCommand
-from orthosis.keys import Modality
-from orthosis.messages import (
+from orthosis.sim.simulated_subject import SimulatedSubject
+from orthosis.wire import keys
+from orthosis.wire.keys import Modality
+from orthosis.wire.messages import (
     EmgSample,
     Event,
     JointAngleSample,
@@ -32,7 +33,6 @@ from orthosis.messages import (
     PressureSample,
     encode,
 )
-from orthosis.simulation import SimulatedSubject
 from orthosis_services.bus import wait_for_presence
 from orthosis_services.gateway.serial_protocol import (
     FrameError,

@@ -13,14 +13,18 @@ from typing import Any, TypeVar
 import numpy as np
 import pytest
 import zenoh
-from numpy.typing import NDArray
 
-from orthosis import keys
-from orthosis.algorithm_config import TICK_PERIOD_NS, AlgorithmConfig, Thresholds
-from orthosis.batch import run_stream
-from orthosis.ensemble import random_subsets
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS, AlgorithmConfig, Thresholds
+from orthosis.algorithm.batch import run_stream
+from orthosis.algorithm.ensemble import random_subsets
+from orthosis.algorithm.methods import train
+from orthosis.algorithm.streaming import DeviceStream, InferenceState
+from orthosis.array_types import FloatArray
 from orthosis.intents import INITIAL_MOTOR_COMMAND, MotorCommand, next_motor_command
-from orthosis.messages import (
+from orthosis.model.model_file import Method, Model, save_model
+from orthosis.recording import ALL_FEATURE_NAMES, Recording
+from orthosis.wire import keys
+from orthosis.wire.messages import (
     DeviceConfig,
     Event,
     FeatureVector,
@@ -30,15 +34,10 @@ from orthosis.messages import (
     OracleStatus,
     encode,
 )
-from orthosis.methods import train
-from orthosis.model_file import Method, Model, save_model
-from orthosis.recording import ALL_FEATURE_NAMES, Recording
-from orthosis.streaming import DeviceStream, InferenceState
 from orthosis_services.inference.oracle_barrier import OracleBarrier
 from tests.integration.conftest import Collect, Collector, StartService
 from tests.unit.stream_fixtures import SyntheticSubject
 
-Array = NDArray[np.float64]
 SequencedT = TypeVar("SequencedT", IntentMessage, LearnerOutputs, OracleStatus)
 MS = 1_000_000
 
@@ -53,7 +52,7 @@ class Scenario:
 
     path: Path
     model: Model
-    features: Array  # (n, d)
+    features: FloatArray  # (n, d)
 
 
 def scenario(
@@ -86,7 +85,7 @@ def scenario(
     return Scenario(path, model, model.standardiser.transform(stream)[:ticks])
 
 
-def feature_vector(device: str, seq: int, row: Array, names: tuple[str, ...]) -> FeatureVector:
+def feature_vector(device: str, seq: int, row: FloatArray, names: tuple[str, ...]) -> FeatureVector:
     return FeatureVector(
         device=device,
         seq=seq,
@@ -117,13 +116,13 @@ class Device:
         self.learners: Collector[LearnerOutputs] = collect(keys.learners(device), LearnerOutputs)
         self.events: Collector[Event] = collect(keys.events(device), Event)
 
-    def publish(self, seq: int, row: Array, names: tuple[str, ...]) -> None:
+    def publish(self, seq: int, row: FloatArray, names: tuple[str, ...]) -> None:
         put(self.session, keys.features(self.device), feature_vector(self.device, seq, row, names))
 
     def intent(self, seq: int) -> IntentMessage:
         return of_tick(self.intents, seq)
 
-    def tick(self, seq: int, row: Array, names: tuple[str, ...]) -> IntentMessage:
+    def tick(self, seq: int, row: FloatArray, names: tuple[str, ...]) -> IntentMessage:
         """Lockstep: publish one tick and wait for its intent."""
         self.publish(seq, row, names)
         return self.intent(seq)

@@ -21,8 +21,8 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from orthosis import keys
-from orthosis.messages import (
+from orthosis.wire import keys
+from orthosis.wire.messages import (
     EmgSample,
     Event,
     FeatureVector,
@@ -350,7 +350,7 @@ PIPELINE_MODULES = [
     "orthosis_services.standardiser.cli",
     "orthosis_services.inference.cli",
     "orthosis_services.oracle.cli",
-    "orthosis.simulation",
+    "orthosis.sim.simulated_subject",
 ]
 MISSING = [name for name in PIPELINE_MODULES if importlib.util.find_spec(name) is None]
 

@@ -16,9 +16,9 @@ from collections.abc import Callable
 import pytest
 import zenoh
 
-from orthosis import keys
 from orthosis.intents import Intent, MotorCommand
-from orthosis.messages import (
+from orthosis.wire import keys
+from orthosis.wire.messages import (
     Event,
     FeatureVector,
     IntentMessage,

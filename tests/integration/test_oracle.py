@@ -11,17 +11,17 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from orthosis import keys
-from orthosis.algorithm_config import OracleSettings, Thresholds
-from orthosis.batch import StreamResult, run_stream
-from orthosis.messages import (
+from orthosis.algorithm.algorithm_config import OracleSettings, Thresholds
+from orthosis.algorithm.batch import StreamResult, run_stream
+from orthosis.algorithm.streaming import DeviceStream, InferenceState, OracleState
+from orthosis.wire import keys
+from orthosis.wire.messages import (
     DeviceConfig,
     LearnerOutputs,
     ModelAnnouncement,
     OracleStatus,
     encode,
 )
-from orthosis.streaming import DeviceStream, InferenceState, OracleState
 from tests.integration.conftest import Collect, Collector, ServiceProcess, StartService
 from tests.integration.test_inference import (
     Device,

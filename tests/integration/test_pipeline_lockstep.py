@@ -11,13 +11,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from orthosis import keys
-from orthosis.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.algorithm.methods import train
 from orthosis.datasets.roam_csv import load_roam_csv
-from orthosis.evaluation import run_model
-from orthosis.messages import IntentMessage, MotorCommandMessage, OracleStatus
-from orthosis.methods import train
-from orthosis.model_file import save_model
+from orthosis.model.model_file import save_model
+from orthosis.studies.evaluation import run_model
+from orthosis.wire import keys
+from orthosis.wire.messages import IntentMessage, MotorCommandMessage, OracleStatus
 
 from .conftest import Collector, StartService
 

@@ -20,9 +20,9 @@ from mcap.reader import make_reader
 from mcap.records import Metadata
 from mcap.summary import Summary
 
-from orthosis import keys
 from orthosis.intents import Intent, MotorCommand
-from orthosis.messages import (
+from orthosis.wire import keys
+from orthosis.wire.messages import (
     CalibrationMotorCommand,
     Cue,
     DeviceConfig,
@@ -44,7 +44,7 @@ from orthosis.messages import (
     decode,
     encode,
 )
-from orthosis.topic_schemas import JSON_SCHEMA_DIALECT, TOPIC_SCHEMAS
+from orthosis.wire.topic_schemas import JSON_SCHEMA_DIALECT, TOPIC_SCHEMAS
 from orthosis_services.bus import topic_of
 from tests.integration.conftest import Collect, Collector, StartService
 from tests.mcap_doctor import assert_doctor_passes

@@ -15,8 +15,8 @@ from typing import Any
 import pytest
 import zenoh
 
-from orthosis import keys
-from orthosis.messages import EmgSample, Event, encode
+from orthosis.wire import keys
+from orthosis.wire.messages import EmgSample, Event, encode
 from orthosis_services.recordings.errors import DamagedRecordingError
 from orthosis_services.recordings.mcap_reader import read_mcap
 from tests.integration.conftest import Collector, StartService

@@ -16,13 +16,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from orthosis import keys
-from orthosis.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.algorithm.methods import train
 from orthosis.datasets.roam_csv import load_roam_csv
-from orthosis.evaluation import evaluate_model, run_model
-from orthosis.messages import MotorCommandMessage
-from orthosis.methods import train
-from orthosis.model_file import save_model
+from orthosis.model.model_file import save_model
+from orthosis.studies.evaluation import evaluate_model, run_model
+from orthosis.wire import keys
+from orthosis.wire.messages import MotorCommandMessage
 from orthosis_services.recordings.dataset_import import import_source
 from orthosis_services.recordings.mcap_reader import read_mcap
 from orthosis_services.recordings.mcap_recording import load_mcap_recording

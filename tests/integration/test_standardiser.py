@@ -16,11 +16,14 @@ import pytest
 import zenoh
 from numpy.typing import NDArray
 
-from orthosis import keys
+from orthosis.algorithm.methods import train
 from orthosis.datasets import roam_csv
-from orthosis.features import EmgKind, FeatureSpec, assemble_features
-from orthosis.keys import Modality
-from orthosis.messages import (
+from orthosis.features.feature_stage import EmgKind, FeatureSpec, assemble_features
+from orthosis.model.model_file import Model, save_model
+from orthosis.sim.simulated_subject import SimulatedStreams, SimulatedSubject, calibration_recording
+from orthosis.wire import keys
+from orthosis.wire.keys import Modality
+from orthosis.wire.messages import (
     EmgSample,
     Event,
     FeatureVector,
@@ -33,9 +36,6 @@ from orthosis.messages import (
     SensorMessage,
     encode,
 )
-from orthosis.methods import train
-from orthosis.model_file import Model, save_model
-from orthosis.simulation import SimulatedStreams, SimulatedSubject, calibration_recording
 from orthosis_services.bus import InputRejectedError
 from orthosis_services.gateway.pacing import RealtimePacer
 from orthosis_services.gateway.simulated_source import readings_of

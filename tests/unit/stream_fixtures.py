@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis.ensemble import Ensemble, Subsets, fit_ensemble, random_subsets
+from orthosis.algorithm.ensemble import Ensemble, Subsets, fit_ensemble, random_subsets
 
 
 @dataclass(frozen=True)

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from orthosis.armband_alignment import (
+from orthosis.algorithm.armband_alignment import (
     AlignmentSettings,
     align_stream,
     fit_alignment_model,
     shift_emg,
 )
-from orthosis.model_file import AlignmentDocument, alignment_document
-from orthosis.standardisation import Standardiser
+from orthosis.algorithm.standardisation import Standardiser
+from orthosis.model.model_file import AlignmentDocument, alignment_document
 
 
 def symmetric_session(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:

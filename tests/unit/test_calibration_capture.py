@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from orthosis.errors import InvalidInputError
-from orthosis.features import EmgKind, FeatureSpec, SampleStream, assemble_features
+from orthosis.features.feature_stage import EmgKind, FeatureSpec, SampleStream, assemble_features
 from orthosis.intents import Intent
-from orthosis.messages import EmgSample, Message, MotorPositionSample
+from orthosis.wire.messages import EmgSample, Message, MotorPositionSample
 from orthosis_services.bus import InputRejectedError, Received
 from orthosis_services.control_plane.calibration_capture import CueMark, SensorCapture
 

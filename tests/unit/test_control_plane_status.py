@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import get_args
 
 from orthosis.intents import Intent, MotorCommand
-from orthosis.messages import Event, IntentMessage, MotorCommandMessage
+from orthosis.wire.messages import Event, IntentMessage, MotorCommandMessage
 from orthosis_services.control_plane.device_status import DeviceStatusBoard
 from orthosis_services.launcher.control_plane_access import prepare_access
 from orthosis_services.launcher.service_plan import PlanInputs, plan

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from orthosis.algorithm_config import Thresholds
-from orthosis.messages import DeviceConfig
-from orthosis.methods import train
-from orthosis.model_file import Model
-from orthosis.simulation import calibration_recording
+from orthosis.algorithm.algorithm_config import Thresholds
+from orthosis.algorithm.methods import train
+from orthosis.model.model_file import Model
+from orthosis.sim.simulated_subject import calibration_recording
+from orthosis.wire.messages import DeviceConfig
 from orthosis_services.control_plane.errors import CorruptSnapshotError, SnapshotNotFoundError
 from orthosis_services.control_plane.store import (
     SCHEMA_VERSION,

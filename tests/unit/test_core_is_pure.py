@@ -9,7 +9,8 @@ from pathlib import Path
 
 import orthosis
 
-FORBIDDEN = ("zenoh", "fastapi", "uvicorn", "mcap", "starlette")
+# matplotlib too: drawing a figure belongs to the command that writes it, not to the core.
+FORBIDDEN = ("zenoh", "fastapi", "uvicorn", "mcap", "starlette", "matplotlib")
 CORE = Path(__file__).resolve().parents[2] / "shared" / "orthosis"
 
 
@@ -50,3 +51,39 @@ def test_importing_every_core_module_loads_no_io_framework() -> None:
     )
     assert result.stdout.strip() == "[]"
     assert Path(orthosis.__file__).parent.name == "orthosis"
+
+
+def imported_modules(path: Path) -> set[str]:
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def test_the_engines_do_not_import_the_model_file_format() -> None:
+    engines = [CORE / "algorithm" / "streaming.py", CORE / "algorithm" / "batch.py"]
+    imports = {path.name: sorted(imported_modules(path)) for path in engines}
+    assert all(imports.values())  # the files were found and parsed
+    offenders = {
+        name: [module for module in modules if module.startswith("orthosis.model")]
+        for name, modules in imports.items()
+    }
+    assert offenders == {"streaming.py": [], "batch.py": []}
+
+
+def test_no_folder_of_the_core_holds_more_than_twelve_modules() -> None:
+    folders = [
+        CORE,
+        *(path for path in CORE.iterdir() if path.is_dir() and path.name != "__pycache__"),
+    ]
+    sizes = {
+        str(folder.relative_to(CORE.parent)): len(
+            [path for path in folder.glob("*.py") if path.name != "__init__.py"]
+        )
+        for folder in folders
+    }
+    assert len(sizes) > 5
+    assert {folder: size for folder, size in sizes.items() if size > 12} == {}

@@ -11,9 +11,9 @@ import pytest
 from pydantic import ValidationError
 
 from orthosis.intents import Intent, MotorCommand
-from orthosis.messages import Cue
 from orthosis.protocols import Condition, ProtocolStep
-from orthosis.simulation import SimulatedSubject
+from orthosis.sim.simulated_subject import SimulatedSubject
+from orthosis.wire.messages import Cue
 from orthosis_services.gateway.settings import GatewaySettings
 from orthosis_services.gateway.simulated_source import CueFollowingSource
 from orthosis_services.gateway.sources import EmgReading, LabelReading, ScalarReading

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orthosis import keys
-from orthosis.evaluation import load_recording
-from orthosis.methods import train
-from orthosis.model_file import save_model
+from orthosis.algorithm.methods import train
+from orthosis.model.model_file import save_model
+from orthosis.studies.evaluation import load_recording
+from orthosis.wire import keys
 from orthosis_services.cli.main import main as orthosis_main
 from orthosis_services.recordings.dataset_import import import_source
 from orthosis_services.recordings.errors import RecordingsError

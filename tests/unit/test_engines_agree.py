@@ -9,18 +9,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from orthosis.algorithm_config import AlgorithmConfig, OracleSettings, Thresholds
-from orthosis.armband_alignment import (
+from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings, Thresholds
+from orthosis.algorithm.armband_alignment import (
     AlignmentModel,
     AlignmentSettings,
     ArmbandAligner,
     align_stream,
     fit_alignment_model,
 )
-from orthosis.batch import run_stream
-from orthosis.ensemble import Ensemble, fit_ensemble, random_subsets
-from orthosis.standardisation import Standardiser
-from orthosis.streaming import DeviceStream
+from orthosis.algorithm.batch import run_stream
+from orthosis.algorithm.ensemble import Ensemble, fit_ensemble, random_subsets
+from orthosis.algorithm.standardisation import Standardiser
+from orthosis.algorithm.streaming import DeviceStream
 
 from .stream_fixtures import SyntheticSubject, subject_and_ensemble
 

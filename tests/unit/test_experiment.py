@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from matplotlib import image
 
-from orthosis.experiment import ExperimentConfig, ExperimentRow, run_experiment, seed_means
-from orthosis.experiment_report import markdown_table, rows_of_seed, table_ii
-from orthosis.metrics import rank_sum_greater
-from orthosis.model_file import Method
+from orthosis.model.model_file import Method
+from orthosis.studies.experiment import ExperimentConfig, ExperimentRow, run_experiment, seed_means
+from orthosis.studies.experiment_report import markdown_table, rows_of_seed, table_ii
+from orthosis.studies.metrics import rank_sum_greater
 from orthosis_services.cli import experiment_command
 
 SMALL = ["--subjects", "2", "--seeds", "0", "1", "--test-recordings", "1"]

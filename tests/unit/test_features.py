@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from orthosis.errors import InvalidInputError
-from orthosis.feature_assembler import FeatureAssembler
-from orthosis.features import (
+from orthosis.features.feature_assembler import FeatureAssembler
+from orthosis.features.feature_stage import (
     DEFAULT_ENVELOPE_WINDOW_SAMPLES,
     FeatureSpec,
     SampleStream,

@@ -19,7 +19,7 @@ from orthosis.datasets.gesture_streams import (
     stream_recording,
 )
 from orthosis.errors import InvalidInputError
-from orthosis.features import emg_envelope
+from orthosis.features.feature_stage import emg_envelope
 from orthosis.intents import Intent
 from orthosis.recording import EMG_FEATURE_NAMES
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from orthosis.algorithm_config import AlgorithmConfig
-from orthosis.batch import run_stream
-from orthosis.ensemble import (
+from orthosis.algorithm.algorithm_config import AlgorithmConfig
+from orthosis.algorithm.batch import run_stream
+from orthosis.algorithm.ensemble import (
     NO_LABEL,
     combine,
     entropy,
@@ -15,8 +15,8 @@ from orthosis.ensemble import (
     oracle_labels,
     threshold_intents,
 )
+from orthosis.algorithm.streaming import DeviceStream
 from orthosis.intents import Intent, MotorCommand, motor_commands, next_motor_command
-from orthosis.streaming import DeviceStream
 
 
 def column(*rows: list[float]) -> np.ndarray:

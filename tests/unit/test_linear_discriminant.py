@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from orthosis import linear_discriminant as lda
+from orthosis.algorithm import linear_discriminant as lda
 
 
 def labelled_samples(draw: st.DrawFn, n: int, d: int) -> tuple[np.ndarray, np.ndarray]:

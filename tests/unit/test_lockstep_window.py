@@ -8,7 +8,7 @@ import threading
 
 import pytest
 
-from orthosis.algorithm_config import TICK_PERIOD_NS
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 from orthosis_services.gateway.pacing import LockstepGate
 
 

@@ -14,9 +14,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from orthosis import keys
-from orthosis.features import FeatureSpec, SampleStream, assemble_features
-from orthosis.messages import EmgSample, MotorPositionSample, SensorMessage, encode
+from orthosis.features.feature_stage import FeatureSpec, SampleStream, assemble_features
+from orthosis.wire import keys
+from orthosis.wire.messages import EmgSample, MotorPositionSample, SensorMessage, encode
 from orthosis_services.recorder.recording_file import RecordingFile, create_output
 from orthosis_services.recordings.errors import RecordingsError
 from orthosis_services.recordings.mcap_reader import read_mcap

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orthosis.algorithm_config import AlgorithmConfig
-from orthosis.batch import run_stream
+from orthosis.algorithm.algorithm_config import AlgorithmConfig
+from orthosis.algorithm.batch import run_stream
+from orthosis.algorithm.methods import METHODS, train
 from orthosis.errors import ModelFormatError
-from orthosis.methods import METHODS, train
-from orthosis.model_file import load_model, model_from_dict, save_model
+from orthosis.model.model_file import load_model, model_from_dict, save_model
 from orthosis.recording import ALL_FEATURE_NAMES, Recording
 
 from .stream_fixtures import SyntheticSubject

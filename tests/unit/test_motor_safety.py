@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from orthosis.intents import Intent, MotorCommand
-from orthosis.messages import IntentMessage, Override
+from orthosis.wire.messages import IntentMessage, Override
 from orthosis_services.motor_bridge.motor_driver import MotorReading
 from orthosis_services.motor_bridge.safety import (
     MAX_HELD_INTENTS,

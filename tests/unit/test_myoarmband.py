@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from orthosis.datasets.gesture_streams import CROSSFADE_SAMPLES
 from orthosis.datasets.myoarmband import classe_index, load_myoarmband_session, read_myoarmband_dat
 from orthosis.errors import InvalidInputError
-from orthosis.evaluation import load_recording
+from orthosis.studies.evaluation import load_recording
 
 DATA_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 MYOARMBAND = DATA_DIR / "myoarmband"

@@ -15,8 +15,8 @@ from numpy.typing import NDArray
 from orthosis.datasets.gesture_streams import CROSSFADE_SAMPLES
 from orthosis.datasets.myodisco import ACTIVE_FACTOR, load_myodisco_session, read_myodisco_csv
 from orthosis.errors import InvalidInputError
-from orthosis.evaluation import load_recording
 from orthosis.intents import Intent
+from orthosis.studies.evaluation import load_recording
 
 DATA_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 MYODISCO = DATA_DIR / "myodisco"

@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from orthosis.algorithm.methods import parse_method
 from orthosis.datasets.myoarmband import classe_index
 from orthosis.datasets.recording_source import parse_index_ranges, parse_source
 from orthosis.errors import InvalidInputError
-from orthosis.evaluation import EvaluationRow, evaluate, load_recording, summarise
-from orthosis.methods import parse_method
-from orthosis.metrics import rank_sum_greater
-from orthosis.real_data_study import (
+from orthosis.studies.evaluation import EvaluationRow, evaluate, load_recording, summarise
+from orthosis.studies.metrics import rank_sum_greater
+from orthosis.studies.real_data_study import (
     ALWAYS_EXTEND,
     CEILING_ENSEMBLE,
     CEILING_LDA,

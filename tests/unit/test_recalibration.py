@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from orthosis.algorithm.methods import train
 from orthosis.intents import Intent
-from orthosis.methods import train
-from orthosis.model_file import Model
+from orthosis.model.model_file import Model
 from orthosis.recording import Recording
 from orthosis_services.bus.model_source import incompatibility, is_recalibration
 

@@ -13,16 +13,16 @@ from mcap.reader import make_reader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import Writer
 
-from orthosis import keys
 from orthosis.intents import Intent, MotorCommand
-from orthosis.messages import (
+from orthosis.wire import keys
+from orthosis.wire.messages import (
     EmgSample,
     LabelSample,
     Message,
     MotorCommandMessage,
     encode,
 )
-from orthosis.topic_schemas import json_schema_bytes
+from orthosis.wire.topic_schemas import json_schema_bytes
 from orthosis_services.recorder.recording_file import RecordingFile, create_output
 from orthosis_services.recordings.errors import (
     DamagedRecordingError,

@@ -11,13 +11,11 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from orthosis.evaluation import run_model
-from orthosis.features import EmgKind, SampleStream
+from orthosis.algorithm.methods import train
+from orthosis.features.feature_stage import EmgKind, SampleStream
 from orthosis.intents import Intent, motor_commands
-from orthosis.methods import train
-from orthosis.metrics import motor_command_accuracy
 from orthosis.protocols import Condition
-from orthosis.simulation import (
+from orthosis.sim.simulated_subject import (
     LabelStream,
     Script,
     SimulatedStreams,
@@ -25,6 +23,8 @@ from orthosis.simulation import (
     calibration_recording,
     streams_to_recording,
 )
+from orthosis.studies.evaluation import run_model
+from orthosis.studies.metrics import motor_command_accuracy
 
 MS = 1_000_000
 

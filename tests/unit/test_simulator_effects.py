@@ -7,19 +7,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from numpy.typing import NDArray
 
-from orthosis.drift_effects import SimulatorEffects, subject_with_effects
-from orthosis.features import EmgKind
+from orthosis.array_types import FloatArray
+from orthosis.features.feature_stage import EmgKind
 from orthosis.intents import Intent
 from orthosis.protocols import Condition, ProtocolStep, ScriptedSession
-from orthosis.simulated_subject import CHANNEL_ANGLES
-from orthosis.simulation import ProtocolScript, SimulatedStreams, SimulatedSubject
+from orthosis.sim.drift_effects import SimulatorEffects, subject_with_effects
+from orthosis.sim.simulated_subject import ProtocolScript, SimulatedStreams, SimulatedSubject
+from orthosis.sim.subject_physiology import CHANNEL_ANGLES
 
 S = 1_000_000_000
 SEEDS = (1, 2, 3)
 NONE = SimulatorEffects.none()
-Array = NDArray[np.float64]
 
 
 def perform(
@@ -35,16 +34,16 @@ def perform(
     return subject, protocol, streams
 
 
-def emg_mean(streams: SimulatedStreams, start_ns: float, stop_ns: float) -> Array:
+def emg_mean(streams: SimulatedStreams, start_ns: float, stop_ns: float) -> FloatArray:
     """Mean EMG frame (8,) over [start, stop)."""
     times, values = np.asarray(streams.emg.times_ns), np.asarray(streams.emg.values)
     chosen = (times >= start_ns) & (times < stop_ns)
     assert chosen.sum() > 10
-    mean: Array = values[chosen].mean(axis=0)
+    mean: FloatArray = values[chosen].mean(axis=0)
     return mean
 
 
-def steady(streams: SimulatedStreams, step: ProtocolStep) -> Array:
+def steady(streams: SimulatedStreams, step: ProtocolStep) -> FloatArray:
     """EMG once the muscles have reached the instruction (reaction ≤ 0.7 s, τ ≤ 0.15 s)."""
     return emg_mean(streams, step.start_ns + 1.3 * S, step.end_ns - 0.1 * S)
 
@@ -54,7 +53,7 @@ def rises(
     protocol: ScriptedSession,
     instruction: Intent,
     condition: Condition | None = None,
-) -> list[Array]:
+) -> list[FloatArray]:
     """Per hold of ``instruction``: its steady EMG minus the relax before it, (8,) each."""
     steps = protocol.steps
     return [
@@ -64,14 +63,14 @@ def rises(
     ]
 
 
-def centroid(pattern: Array) -> float:
+def centroid(pattern: FloatArray) -> float:
     """Circular centre of mass of an (8,) pattern, in electrode spacings."""
     angle = 2 * np.pi * CHANNEL_ANGLES / 8
     return float(np.arctan2(pattern @ np.sin(angle), pattern @ np.cos(angle)) * 8 / (2 * np.pi))
 
 
-def unit(vector: Array) -> Array:
-    result: Array = vector / np.linalg.norm(vector)
+def unit(vector: FloatArray) -> FloatArray:
+    result: FloatArray = vector / np.linalg.norm(vector)
     return result
 
 
@@ -191,7 +190,7 @@ def test_retracting_the_tendon_provokes_a_flexor_stretch_reflex(seed: int) -> No
     assert abs(reflex) < 1.0
 
 
-def lag_one_correlation(values: Array) -> float:
+def lag_one_correlation(values: FloatArray) -> float:
     """Mean over channels of the raw samples' lag-one correlation."""
     return float(np.mean([np.corrcoef(values[:-1, c], values[1:, c])[0, 1] for c in range(8)]))
 

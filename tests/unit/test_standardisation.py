@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from orthosis.algorithm.standardisation import Standardiser
 from orthosis.errors import InvalidInputError, ModelFormatError
-from orthosis.standardisation import Standardiser
 
 
 def test_fit_is_mean_and_population_std() -> None:

@@ -9,14 +9,14 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from orthosis.algorithm_config import AlgorithmConfig, OracleSettings
-from orthosis.armband_alignment import (
+from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.algorithm.armband_alignment import (
     AlignmentModel,
     AlignmentSettings,
     ArmbandAligner,
     fit_alignment_model,
 )
-from orthosis.streaming import DeviceStream, InferenceState, OracleState
+from orthosis.algorithm.streaming import DeviceStream, InferenceState, OracleState
 
 from .stream_fixtures import subject_and_ensemble
 

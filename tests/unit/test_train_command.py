@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from orthosis.evaluation import load_recording
-from orthosis.methods import parse_method, train
-from orthosis.model_file import load_model
+from orthosis.algorithm.methods import parse_method, train
+from orthosis.model.model_file import load_model
+from orthosis.studies.evaluation import load_recording
 from orthosis_services.cli import train_command
 from tests.unit.test_evaluate_cli import small_csv
 

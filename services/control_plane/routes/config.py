@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from orthosis.algorithm_config import OracleSettings, Thresholds
+from orthosis.algorithm.algorithm_config import OracleSettings, Thresholds
 from orthosis_services.control_plane.api_models import ConfigApplied, ConfigView
 from orthosis_services.control_plane.auth import (
     READ_ERRORS,

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orthosis.errors import InvalidInputError
-from orthosis.features import (
+from orthosis.features.feature_stage import (
     EMG_CHANNELS,
     RAW_EMG_RATE_HZ,
     FeatureSpec,

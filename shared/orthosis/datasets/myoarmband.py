@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from orthosis.datasets.gesture_streams import Hold, Repetition, protocol_holds, stream_recording
 from orthosis.errors import InvalidInputError
-from orthosis.features import EMG_CHANNELS
+from orthosis.features.feature_stage import EMG_CHANNELS
 from orthosis.intents import Intent
 from orthosis.recording import Recording
 

@@ -42,7 +42,7 @@ from orthosis.datasets.gesture_streams import (
     stream_recording,
 )
 from orthosis.errors import InvalidInputError
-from orthosis.features import EMG_CHANNELS
+from orthosis.features.feature_stage import EMG_CHANNELS
 from orthosis.intents import Intent
 from orthosis.recording import Recording
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orthosis.algorithm_config import TICK_PERIOD_NS
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 from orthosis.datasets.myoarmband import is_myoarmband_session, load_myoarmband_session
 from orthosis.datasets.myodisco import is_myodisco_session, load_myodisco_session
 from orthosis.datasets.roam_csv import load_roam_csv

@@ -11,9 +11,9 @@ from typing import NoReturn
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis.algorithm_config import TICK_PERIOD_NS
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 from orthosis.errors import InvalidInputError
-from orthosis.features import tick_derivative
+from orthosis.features.feature_stage import tick_derivative
 from orthosis.intents import Intent
 from orthosis.recording import EMG_FEATURE_NAMES, Recording
 

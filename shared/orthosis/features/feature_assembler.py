@@ -1,6 +1,7 @@
 """The per-sample streaming form of the feature stage for the live standardiser: a
 ``FeatureAssembler`` per device whose state is explicit and JSON-serialisable, equal bit for
-bit to ``orthosis.features.assemble_features`` (the alignment rule is in that module)."""
+bit to ``orthosis.features.feature_stage.assemble_features`` (the resampling rule is in
+that module)."""
 
 from __future__ import annotations
 
@@ -12,9 +13,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from orthosis.algorithm_config import TICK_PERIOD_NS
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 from orthosis.errors import InvalidInputError
-from orthosis.features import (
+from orthosis.features.feature_stage import (
     EMG_CHANNELS,
     TICK_PERIOD_S,
     FeatureSpec,

@@ -21,14 +21,13 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.signal import lfilter
 
-from orthosis.algorithm_config import TICK_PERIOD_NS
-from orthosis.drift_effects import Placement, fatigue_level
-from orthosis.features import EMG_CHANNELS, EmgKind, SampleStream
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
+from orthosis.array_types import FloatArray
+from orthosis.features.feature_stage import EMG_CHANNELS, EmgKind, SampleStream
 from orthosis.intents import Intent, MotorCommand
 from orthosis.protocols import ProtocolStep
-from orthosis.simulated_subject import CHANNEL_ANGLES, SubjectParameters
-
-Array = NDArray[np.float64]
+from orthosis.sim.drift_effects import Placement, fatigue_level
+from orthosis.sim.subject_physiology import CHANNEL_ANGLES, SubjectParameters
 
 STEP_NS = 5_000_000  # the simulation grid: raw EMG at 200 Hz
 STEP_S = STEP_NS / 1e9
@@ -92,11 +91,11 @@ class _Linear:
         self.value = initial
         self._state = np.array([a * initial])  # lfilter's zi for y[-1] = initial
 
-    def run(self, inputs: Array) -> Array:
+    def run(self, inputs: FloatArray) -> FloatArray:
         if inputs.shape[0] == 0:
             return np.empty(0)
         after, self._state = lfilter(self._num, self._den, inputs, zi=self._state)
-        before: Array = np.concatenate([[self.value], after[:-1]])
+        before: FloatArray = np.concatenate([[self.value], after[:-1]])
         self.value = float(after[-1])
         return before
 
@@ -107,13 +106,13 @@ def _first_order(time_constant_s: float, initial: float) -> _Linear:
 
 
 def _in_force(
-    steps: Array | NDArray[np.int64], times: list[int], values: Array, carried: float
-) -> Array:
+    steps: FloatArray | NDArray[np.int64], times: list[int], values: FloatArray, carried: float
+) -> FloatArray:
     """The value of the latest event with time ≤ each step, ``carried`` before the first."""
     if not times:
         return np.full(steps.shape[0], carried)
     position = np.searchsorted(np.asarray(times, dtype=np.int64), steps, side="right") - 1
-    result: Array = np.where(position >= 0, values[np.maximum(position, 0)], carried)
+    result: FloatArray = np.where(position >= 0, values[np.maximum(position, 0)], carried)
     return result
 
 
@@ -303,7 +302,7 @@ class SessionGenerator:
 
     def _drive_and_motor_targets(
         self, steps: NDArray[np.int64], performed: list[_Performed]
-    ) -> tuple[Array, Array, NDArray[np.bool_]]:
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
         """Muscle activations (n,) and whether the motor is commanded to retract (n,)."""
         if steps.shape[0] == 0:
             return np.empty(0), np.empty(0), np.empty(0, dtype=bool)
@@ -327,7 +326,7 @@ class SessionGenerator:
         self._retract = bool(retract[-1])
         return self._open.run(open_target), self._close.run(close_target), retract
 
-    def _run_motor(self, retract: NDArray[np.bool_]) -> tuple[Array, Array]:
+    def _run_motor(self, retract: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
         """Encoder position (n,) and the velocity that brought it there (n,), counts/s."""
         motor = self.parameters.motor
         n = retract.shape[0]
@@ -345,11 +344,11 @@ class SessionGenerator:
     def _emg_level(
         self,
         steps: NDArray[np.int64],
-        open_a: Array,
-        close_a: Array,
+        open_a: FloatArray,
+        close_a: FloatArray,
         off_table: NDArray[np.bool_],
-        speed: Array,
-    ) -> Array:
+        speed: FloatArray,
+    ) -> FloatArray:
         """Noise-free EMG level (m, 8) in Myo units at the sampled steps (m,)."""
         p = self.parameters
         emg, pose = p.emg, p.arm_off_table
@@ -376,10 +375,10 @@ class SessionGenerator:
         pose_gains = np.where(off[:, None] > 0, pose.gains[None, :], 1.0)
         gains = self.placement.seat_gains[None, :] * pose_gains
         artefact = p.motor_artefacts.emg_per_speed[None, :] * np.abs(speed)[:, None]
-        level: Array = gains * tissue + emg.floor[None, :] + artefact
+        level: FloatArray = gains * tissue + emg.floor[None, :] + artefact
         return level
 
-    def _emg_samples(self, level: Array, fatigue: Array) -> Array:
+    def _emg_samples(self, level: FloatArray, fatigue: FloatArray) -> FloatArray:
         """Myo samples (m, 8) around ``level``: envelope or raw, integers as the Myo sends."""
         emg = self.parameters.emg
         m = level.shape[0]
@@ -388,16 +387,16 @@ class SessionGenerator:
             # Zero-mean samples whose mean absolute value is half the level (|N(0, σ)| has
             # mean σ·sqrt(2/π)), in the Myo's int8 range.
             scaled = np.round(0.5 * level * math.sqrt(math.pi / 2) * carrier)
-            raw: Array = np.clip(scaled, *RAW_LIMITS)
+            raw: FloatArray = np.clip(scaled, *RAW_LIMITS)
             return raw
         z = self._emg_noise.standard_normal((m, 2 * EMG_CHANNELS))
         sigma = emg.noise_relative  # log-normal with mean 1: the level is the mean
         noisy = level * np.exp(sigma * z[:, :EMG_CHANNELS] - sigma**2 / 2)
         additive = emg.noise_absolute * z[:, EMG_CHANNELS:]
-        envelope: Array = np.maximum(np.round(noisy + additive), 0.0)
+        envelope: FloatArray = np.maximum(np.round(noisy + additive), 0.0)
         return envelope
 
-    def _colour(self, white: Array, fatigue: Array) -> Array:
+    def _colour(self, white: FloatArray, fatigue: FloatArray) -> FloatArray:
         """Unit-variance AR(1) carrier with lag-one correlation ρ = raw_correlation·F: a
         fatigued muscle's spectrum shifts to lower frequencies."""
         rho = self.parameters.fatigue.raw_correlation * fatigue

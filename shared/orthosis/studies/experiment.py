@@ -20,22 +20,22 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from orthosis.batch import StreamResult
+from orthosis.algorithm.batch import StreamResult
+from orthosis.algorithm.methods import PAPER_METHODS, train
 from orthosis.errors import InvalidInputError
-from orthosis.evaluation import run_model
-from orthosis.features import EmgKind
+from orthosis.features.feature_stage import EmgKind
 from orthosis.intents import motor_commands
-from orthosis.methods import PAPER_METHODS, train
-from orthosis.metrics import motor_command_accuracy
-from orthosis.model_file import Method, Model
+from orthosis.model.model_file import Method, Model
 from orthosis.protocols import ScriptedSession
 from orthosis.recording import Recording
-from orthosis.simulation import (
+from orthosis.sim.simulated_subject import (
     ProtocolScript,
     SimulatedSubject,
     SimulatorEffects,
     streams_to_recording,
 )
+from orthosis.studies.evaluation import run_model
+from orthosis.studies.metrics import motor_command_accuracy
 
 SEEDED_METHODS: tuple[Method, ...] = ("sm-partial", "dssm-partial", "aligned-dssm")
 CALIBRATION_RECORDING, FULL_RECORDING, FIRST_TEST_RECORDING = 0, 1, 2

@@ -10,15 +10,15 @@ from pathlib import Path
 
 import numpy as np
 
-from orthosis.algorithm_config import Thresholds
-from orthosis.armband_alignment import Realignment, align_stream
-from orthosis.batch import StreamResult, run_stream
+from orthosis.algorithm.algorithm_config import Thresholds
+from orthosis.algorithm.armband_alignment import Realignment, align_stream
+from orthosis.algorithm.batch import StreamResult, run_stream
+from orthosis.algorithm.methods import METHODS, OUR_METHODS, train
 from orthosis.datasets.recording_source import load_source
 from orthosis.errors import InvalidInputError
-from orthosis.methods import METHODS, OUR_METHODS, train
-from orthosis.metrics import motor_command_accuracy, rank_sum_greater
-from orthosis.model_file import Method, Model
+from orthosis.model.model_file import Method, Model
 from orthosis.recording import Recording
+from orthosis.studies.metrics import motor_command_accuracy, rank_sum_greater
 
 REFERENCE_METHOD: Method = "dssm-partial"
 

@@ -11,19 +11,23 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from orthosis.algorithm_config import AlgorithmConfig
-from orthosis.armband_alignment import (
+from orthosis.algorithm.algorithm_config import AlgorithmConfig
+from orthosis.algorithm.armband_alignment import (
     EMG_CHANNELS,
     AlignmentModel,
     AlignmentSettings,
     ArmbandAligner,
 )
-from orthosis.ensemble import Ensemble
+from orthosis.algorithm.ensemble import Ensemble
+from orthosis.algorithm.learner_document import (
+    LearnerDocument,
+    ensemble_from_documents,
+    ensemble_to_documents,
+)
+from orthosis.algorithm.standardisation import Standardiser
 from orthosis.errors import ModelFormatError
 from orthosis.intents import N_CLASSES
-from orthosis.linear_discriminant import LinearDiscriminant
 from orthosis.recording import ALL_FEATURE_NAMES
-from orthosis.standardisation import Standardiser
 
 MODEL_FORMAT: Literal["orthosis-model"] = "orthosis-model"
 # Version 2 adds the optional ``alignment`` block (method aligned-dssm); every version-1
@@ -33,28 +37,6 @@ ALIGNED_FORMAT_VERSION: Literal[2] = 2
 READABLE_FORMAT_VERSIONS = (MODEL_FORMAT_VERSION, ALIGNED_FORMAT_VERSION)
 
 Method = Literal["se-full", "se-partial", "sm-partial", "dssm-partial", "aligned-dssm"]
-
-
-class LearnerDocument(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
-
-    features: list[int] = Field(min_length=1)
-    means: list[list[float]]
-    class_counts: list[int]
-    covariance: list[list[float]]
-
-    @model_validator(mode="after")
-    def _shapes(self) -> LearnerDocument:
-        d = len(self.features)
-        if len(self.means) != N_CLASSES or any(len(row) != d for row in self.means):
-            raise ValueError(f"means must be {N_CLASSES} x {d}")
-        if len(self.class_counts) != N_CLASSES or min(self.class_counts) < 0:
-            raise ValueError(f"class_counts must be {N_CLASSES} non-negative counts")
-        if sum(self.class_counts) == 0:
-            raise ValueError("class_counts are all zero: the learner was never trained")
-        if len(self.covariance) != d or any(len(row) != d for row in self.covariance):
-            raise ValueError(f"covariance must be {d} x {d}")
-        return self
 
 
 class StandardiserDocument(BaseModel):
@@ -166,32 +148,6 @@ class ModelDocument(BaseModel):
             if min(learner.features) < 0 or max(learner.features) >= d:
                 raise ValueError(f"learner {index} uses features outside 0..{d - 1}")
         return self
-
-
-def ensemble_to_documents(ensemble: Ensemble) -> list[LearnerDocument]:
-    return [
-        LearnerDocument(
-            features=list(subset),
-            means=learner.means.tolist(),
-            class_counts=learner.class_counts.tolist(),
-            covariance=learner.covariance.tolist(),
-        )
-        for subset, learner in zip(ensemble.subsets, ensemble.learners, strict=True)
-    ]
-
-
-def ensemble_from_documents(documents: list[LearnerDocument]) -> Ensemble:
-    return Ensemble(
-        subsets=tuple(tuple(doc.features) for doc in documents),
-        learners=tuple(
-            LinearDiscriminant(
-                means=np.array(doc.means, dtype=np.float64),
-                class_counts=np.array(doc.class_counts, dtype=np.int64),
-                covariance=np.array(doc.covariance, dtype=np.float64),
-            )
-            for doc in documents
-        ),
-    )
 
 
 class Model:

@@ -1,4 +1,4 @@
-"""Table II of the paper from the synthetic experiment (``orthosis.experiment``): per method
+"""Table II of the paper from the synthetic experiment (``orthosis.studies.experiment``): per method
 and subject the mean ± sample std of motor-command accuracy over the test recordings, the
 average over all of them, and the one-sided Wilcoxon rank-sum p-value of "DSSM-partial is
 better" against each method on the pooled results; per ensemble seed and over seeds, as
@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from orthosis.evaluation import REFERENCE_METHOD, EvaluationRow, MethodSummary, summarise
-from orthosis.experiment import SEEDED_METHODS, ExperimentResult, ExperimentRow, seed_means
-from orthosis.methods import METHODS
-from orthosis.model_file import Method
+from orthosis.algorithm.methods import METHODS
+from orthosis.model.model_file import Method
+from orthosis.studies.evaluation import REFERENCE_METHOD, EvaluationRow, MethodSummary, summarise
+from orthosis.studies.experiment import SEEDED_METHODS, ExperimentResult, ExperimentRow, seed_means
 
 DISPLAY_NAMES: dict[Method, str] = {
     "se-full": "SE-full",

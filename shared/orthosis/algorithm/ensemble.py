@@ -15,12 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis import linear_discriminant
+from orthosis.algorithm import linear_discriminant
+from orthosis.algorithm.linear_discriminant import DiscriminantCoefficients, LinearDiscriminant
+from orthosis.array_types import FloatArray
 from orthosis.errors import InvalidInputError
 from orthosis.intents import N_CLASSES
-from orthosis.linear_discriminant import DiscriminantCoefficients, LinearDiscriminant
 
-Array = NDArray[np.float64]
 Subsets = tuple[tuple[int, ...], ...]
 _LN3 = math.log(3.0)
 NO_LABEL = -1
@@ -58,7 +58,7 @@ class Ensemble:
 
 
 def fit_ensemble(
-    features: Array, labels: NDArray[np.integer], subsets: Sequence[Sequence[int]]
+    features: FloatArray, labels: NDArray[np.integer], subsets: Sequence[Sequence[int]]
 ) -> Ensemble:
     """Fit one learner per subset on standardised ``features`` (n, d)."""
     n_features = features.shape[1]
@@ -106,8 +106,8 @@ class StackedCoefficients:
     ``weights`` (η, 3, d) — zero outside the learner's subset — ``intercepts`` (η, 3, 1), and
     ``used`` the feature indices any learner reads."""
 
-    weights: Array
-    intercepts: Array
+    weights: FloatArray
+    intercepts: FloatArray
     used: NDArray[np.int64]
 
     def rows(self, learners: Sequence[int]) -> StackedCoefficients:
@@ -130,7 +130,7 @@ def stack_coefficients(
     return StackedCoefficients(weights, intercepts, np.flatnonzero(weights.any(axis=(0, 1))))
 
 
-def learner_probabilities(stacked: StackedCoefficients, features: Array) -> Array:
+def learner_probabilities(stacked: StackedCoefficients, features: FloatArray) -> FloatArray:
     """Raw Φⁱ of every learner: standardised ``features`` (d, m) → (η, 3, m).
 
     All learners at once, summing feature by feature with element-wise operations only, so
@@ -146,16 +146,16 @@ def learner_probabilities(stacked: StackedCoefficients, features: Array) -> Arra
     return scores
 
 
-def entropy(filtered: Array) -> Array:
+def entropy(filtered: FloatArray) -> FloatArray:
     """Eⁱ = −Σ Φ̂ⁱ log₃ Φ̂ⁱ with 0·log 0 = 0: (η, 3, m) → (η, m)."""
     terms = np.zeros_like(filtered)
     np.log(filtered, out=terms, where=filtered > 0)
     terms *= filtered
-    result: Array = -(terms[:, 0] + terms[:, 1] + terms[:, 2]) / _LN3
+    result: FloatArray = -(terms[:, 0] + terms[:, 1] + terms[:, 2]) / _LN3
     return result
 
 
-def combine(filtered: Array, entropies: Array, correction_entropy: float) -> Array:
+def combine(filtered: FloatArray, entropies: FloatArray, correction_entropy: float) -> FloatArray:
     """Φ̄ = (1/η) Σ_{i: Eⁱ < 0.6} Φ̂ⁱ, or the mean of all learners if none qualifies.
 
     (η, 3, m), (η, m) → (3, m). The divisor stays η, as the paper writes it.
@@ -163,14 +163,14 @@ def combine(filtered: Array, entropies: Array, correction_entropy: float) -> Arr
     eta = filtered.shape[0]
     selected = entropies < correction_entropy  # (η, m)
     selected[:, ~selected.any(axis=0)] = True
-    total: Array = np.zeros(filtered.shape[1:])
+    total: FloatArray = np.zeros(filtered.shape[1:])
     for i in range(eta):
         total += np.where(selected[i], filtered[i], 0.0)
     total /= eta
     return total
 
 
-def class_argmax(probabilities: Array) -> NDArray[np.int64]:
+def class_argmax(probabilities: FloatArray) -> NDArray[np.int64]:
     """np.argmax over the class axis (length 3, axis 0 or -2), first maximum on ties.
 
     Written as comparisons because numpy's argmax along a non-last axis is slow here.
@@ -180,7 +180,7 @@ def class_argmax(probabilities: Array) -> NDArray[np.int64]:
 
 
 def threshold_intents(
-    ensemble_probabilities: Array, thresholds: tuple[float, float, float], previous: int
+    ensemble_probabilities: FloatArray, thresholds: tuple[float, float, float], previous: int
 ) -> NDArray[np.int8]:
     """c = argmax Φ̄; the intent is c if Φ̄[c] > L^c, else the previous intent. (3, m) → (m,)."""
     best = class_argmax(ensemble_probabilities)
@@ -196,7 +196,10 @@ def threshold_intents(
 
 
 def oracle_labels(
-    filtered: Array, entropies: Array, confident_entropy: float, unconfident_entropy: float
+    filtered: FloatArray,
+    entropies: FloatArray,
+    confident_entropy: float,
+    unconfident_entropy: float,
 ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
     """Disagreement oracle (paper, Sec. V-A) for each tick.
 

@@ -1,7 +1,7 @@
 """The feature stage: EMG envelopes and the alignment of multi-rate sensor streams onto the
 100 Hz tick grid of sensor time, as a vectorised batch function (offline); its per-sample
-streaming twin for the live standardiser is ``orthosis.feature_assembler.FeatureAssembler``,
-and the two agree bit for bit.
+streaming twin for the live standardiser is
+``orthosis.features.feature_assembler.FeatureAssembler``, and the two agree bit for bit.
 
 Alignment rule
 --------------
@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from orthosis.algorithm_config import TICK_PERIOD_NS
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 from orthosis.errors import InvalidInputError
 from orthosis.recording import ALL_FEATURE_NAMES, EMG_FEATURE_NAMES
 

@@ -12,10 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from orthosis.array_types import FloatArray
 from orthosis.errors import InvalidInputError
 from orthosis.intents import N_CLASSES
-
-Array = NDArray[np.float64]
 
 # Design: "a covariance is regularised by at most 1e-6·I on standardised features".
 DEFAULT_REGULARISATION = 1e-6
@@ -29,9 +28,9 @@ class LinearDiscriminant:
     scatter divided by N (the maximum-likelihood estimate).
     """
 
-    means: Array
+    means: FloatArray
     class_counts: NDArray[np.int64]
-    covariance: Array
+    covariance: FloatArray
 
     @property
     def n_features(self) -> int:
@@ -46,11 +45,11 @@ class LinearDiscriminant:
 class DiscriminantCoefficients:
     """Linear scores s = x·weights + intercepts: ``weights`` (d, 3), ``intercepts`` (3,)."""
 
-    weights: Array
-    intercepts: Array
+    weights: FloatArray
+    intercepts: FloatArray
 
 
-def fit(features: Array, labels: NDArray[np.integer]) -> LinearDiscriminant:
+def fit(features: FloatArray, labels: NDArray[np.integer]) -> LinearDiscriminant:
     """Batch fit on ``features`` (n, d) with integer ``labels`` (n,) in 0..2."""
     features = np.asarray(features, dtype=np.float64)
     labels = np.asarray(labels)
@@ -73,7 +72,7 @@ def fit(features: Array, labels: NDArray[np.integer]) -> LinearDiscriminant:
 
 
 def update(
-    learner: LinearDiscriminant, samples: Array, labels: NDArray[np.integer]
+    learner: LinearDiscriminant, samples: FloatArray, labels: NDArray[np.integer]
 ) -> LinearDiscriminant:
     """Apply the paper's update for every sample, as if one at a time in order; returns a new
     learner.
@@ -110,7 +109,7 @@ def update(
 
 
 def update_one_at_a_time(
-    learner: LinearDiscriminant, samples: Array, labels: NDArray[np.integer]
+    learner: LinearDiscriminant, samples: FloatArray, labels: NDArray[np.integer]
 ) -> LinearDiscriminant:
     """The paper's update formula applied literally, sample by sample (reference for tests)."""
     means = learner.means.copy()
@@ -150,7 +149,7 @@ def coefficients(
     return DiscriminantCoefficients(weights=weights, intercepts=intercepts)
 
 
-def class_probabilities(coef: DiscriminantCoefficients, features: Array) -> Array:
+def class_probabilities(coef: DiscriminantCoefficients, features: FloatArray) -> FloatArray:
     """Posterior class probabilities, ``features`` (d, m) → (3, m), time along the last axis.
 
     The sums run feature by feature in a fixed order, with element-wise numpy operations

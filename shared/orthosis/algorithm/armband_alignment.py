@@ -37,10 +37,10 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.special import logsumexp
 
+from orthosis.array_types import FloatArray
 from orthosis.errors import InvalidInputError
 from orthosis.intents import N_CLASSES
 
-Array = NDArray[np.float64]
 EMG_CHANNELS = 8
 
 
@@ -83,21 +83,23 @@ class AlignmentModel:
     ``separation`` (8,) the calibration's mean per-tick log-likelihood loss under each shift
     (0 for shift 0): how well that shift can be told from none."""
 
-    means: Array
-    precision: Array
-    log_priors: Array
+    means: FloatArray
+    precision: FloatArray
+    log_priors: FloatArray
     floor: float
     emg_columns: tuple[int, ...]
-    mean: Array
-    scale: Array
-    separation: Array
+    mean: FloatArray
+    scale: FloatArray
+    separation: FloatArray
     fit_level: float = -np.inf  # per tick; -inf: no fit gate
 
 
 FIT_SPREAD_QUANTILE = 0.05  # the calibration spread is its median block less this quantile
 
 
-def calibration_block_means(model: AlignmentModel, standardised: Array, block_ticks: int) -> Array:
+def calibration_block_means(
+    model: AlignmentModel, standardised: FloatArray, block_ticks: int
+) -> FloatArray:
     """Mean per-tick floored log-likelihood (blocks,) of the calibration's own whole blocks at
     shift 0: the fit the gate compares a candidate's with."""
     blocks = standardised.shape[0] // block_ticks
@@ -111,7 +113,7 @@ def calibration_block_means(model: AlignmentModel, standardised: Array, block_ti
     )
 
 
-def fit_gate_level(block_means: Array, fit_margin: float | None) -> float:
+def fit_gate_level(block_means: FloatArray, fit_margin: float | None) -> float:
     """The per-tick fit a candidate needs; -inf (never gates) when the gate is off or the
     calibration is shorter than one block."""
     if fit_margin is None or block_means.size == 0:
@@ -121,7 +123,9 @@ def fit_gate_level(block_means: Array, fit_margin: float | None) -> float:
     return median - fit_margin * spread
 
 
-def gated_gain(evidence: Array, smoothed_fit: Array, fit_level: float, shift: int) -> Array:
+def gated_gain(
+    evidence: FloatArray, smoothed_fit: FloatArray, fit_level: float, shift: int
+) -> FloatArray:
     """One block's evidence (8,) for each relative shift against shift 0, with ``shift`` in
     force; a shift whose smoothed per-tick fit (8,) is below the gate's level may lose
     evidence, never gain it. The way back to the calibration's orientation is never gated:
@@ -129,25 +133,27 @@ def gated_gain(evidence: Array, smoothed_fit: Array, fit_level: float, shift: in
     gain = evidence - evidence[0]
     open_ = smoothed_fit >= fit_level
     open_[(-shift) % EMG_CHANNELS] = True
-    result: Array = np.where(open_, gain, np.minimum(gain, 0.0))
+    result: FloatArray = np.where(open_, gain, np.minimum(gain, 0.0))
     return result
 
 
-def smooth_fit(previous: Array | None, evidence: Array, block_ticks: int, weight: float) -> Array:
+def smooth_fit(
+    previous: FloatArray | None, evidence: FloatArray, block_ticks: int, weight: float
+) -> FloatArray:
     """The exponential average of per-tick fit (8,), started at the first block's."""
     current = evidence / block_ticks
     if previous is None:
         return current
-    result: Array = (1.0 - weight) * previous + weight * current
+    result: FloatArray = (1.0 - weight) * previous + weight * current
     return result
 
 
 def fit_alignment_model(
-    standardised: Array,
+    standardised: FloatArray,
     labels: NDArray[np.integer],
     emg_columns: tuple[int, ...],
-    mean: Array,
-    scale: Array,
+    mean: FloatArray,
+    scale: FloatArray,
     settings: AlignmentSettings,
 ) -> AlignmentModel:
     """Fit on the calibration's standardised features (n, d) and labels (n,)."""
@@ -188,15 +194,15 @@ def fit_alignment_model(
     return replace(separated, fit_level=fit_gate_level(block_means, settings.fit_margin))
 
 
-def log_likelihood(model: AlignmentModel, emg: Array) -> Array:
+def log_likelihood(model: AlignmentModel, emg: FloatArray) -> FloatArray:
     """Mixture log-density (up to a constant) of standardised EMG rows (n, 8) → (n,)."""
     centred = emg[:, None, :] - model.means[None, :, :]  # (n, 3, 8)
     quadratic = np.einsum("nki,ij,nkj->nk", centred, model.precision, centred)
-    result: Array = logsumexp(model.log_priors[None, :] - 0.5 * quadratic, axis=1)
+    result: FloatArray = logsumexp(model.log_priors[None, :] - 0.5 * quadratic, axis=1)
     return result
 
 
-def shift_emg(model: AlignmentModel, features: Array, shift: int) -> Array:
+def shift_emg(model: AlignmentModel, features: FloatArray, shift: int) -> FloatArray:
     """Standardised features (..., d) as if the armband were turned back by ``shift``
     electrodes: electrode c reads what electrode (c − shift) mod 8 saw. Shift 0 returns the
     input unchanged (so a method that never re-aligns equals DSSM-partial bit for bit)."""
@@ -210,7 +216,7 @@ def shift_emg(model: AlignmentModel, features: Array, shift: int) -> Array:
     return result
 
 
-def block_evidence(model: AlignmentModel, block: Array) -> Array:
+def block_evidence(model: AlignmentModel, block: FloatArray) -> FloatArray:
     """Summed floored log-likelihood (8,) of a block of aligned features (m, d) for each
     further shift 0..7 relative to the one already applied."""
     columns = list(model.emg_columns)
@@ -241,15 +247,15 @@ class ArmbandAligner:
         self.settings = settings
         self.shift = shift % EMG_CHANNELS
         self.cusum = np.zeros(EMG_CHANNELS)
-        self.fit: Array | None = None
-        self.block: list[Array] = []
+        self.fit: FloatArray | None = None
+        self.block: list[FloatArray] = []
         self.tick = 0
 
-    def align(self, features: Array) -> Array:
+    def align(self, features: FloatArray) -> FloatArray:
         """Standardised features (d,) or (m, d) under the shift in force."""
         return shift_emg(self.model, features, self.shift)
 
-    def observe(self, aligned: Array) -> Realignment | None:
+    def observe(self, aligned: FloatArray) -> Realignment | None:
         """Take one tick's aligned features (d,); at the end of a block, update the CUSUM and
         return the re-alignment it triggers (in force from the next tick), if any."""
         self.block.append(np.array(aligned, dtype=np.float64))
@@ -261,7 +267,7 @@ class ArmbandAligner:
         self.block = []
         return self.accumulate(evidence, tick)
 
-    def accumulate(self, evidence: Array, tick: int) -> Realignment | None:
+    def accumulate(self, evidence: FloatArray, tick: int) -> Realignment | None:
         """Fold one block's evidence (8,) into the CUSUM; re-align past the threshold."""
         size = self.settings.block_ticks
         self.fit = smooth_fit(self.fit, evidence, size, self.settings.fit_smoothing)
@@ -306,13 +312,13 @@ class AlignedStream:
     """``features`` (n, d) as the ensemble sees them; ``shifts`` (n,) the shift in force at
     each tick; ``realignments`` in order."""
 
-    features: Array
+    features: FloatArray
     shifts: NDArray[np.int64]
     realignments: tuple[Realignment, ...]
 
 
 def align_stream(
-    model: AlignmentModel, settings: AlignmentSettings, standardised: Array, shift: int = 0
+    model: AlignmentModel, settings: AlignmentSettings, standardised: FloatArray, shift: int = 0
 ) -> AlignedStream:
     """The batch twin of ``ArmbandAligner``: whole blocks of standardised features (n, d)."""
     n = standardised.shape[0]

@@ -15,11 +15,11 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from orthosis.experiment import FigureTrace
-from orthosis.experiment_report import DISPLAY_NAMES
+from orthosis.algorithm.methods import METHODS
 from orthosis.intents import Intent
-from orthosis.methods import METHODS
-from orthosis.model_file import Method
+from orthosis.model.model_file import Method
+from orthosis.studies.experiment import FigureTrace
+from orthosis.studies.experiment_report import DISPLAY_NAMES
 
 TRUTH_COLOUR = "tab:blue"
 PREDICTION_COLOUR = "tab:orange"

@@ -9,14 +9,20 @@ from typing import get_args
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis.algorithm_config import AlgorithmConfig
-from orthosis.armband_alignment import AlignmentSettings, fit_alignment_model
-from orthosis.ensemble import fit_ensemble, random_subsets
+from orthosis.algorithm.algorithm_config import AlgorithmConfig
+from orthosis.algorithm.armband_alignment import AlignmentSettings, fit_alignment_model
+from orthosis.algorithm.ensemble import fit_ensemble, random_subsets
+from orthosis.algorithm.standardisation import Standardiser
 from orthosis.errors import InvalidInputError
 from orthosis.intents import N_CLASSES
-from orthosis.model_file import AlignmentDocument, Method, Model, alignment_document, build_model
+from orthosis.model.model_file import (
+    AlignmentDocument,
+    Method,
+    Model,
+    alignment_document,
+    build_model,
+)
 from orthosis.recording import EMG_FEATURE_NAMES, Recording
-from orthosis.standardisation import Standardiser
 
 METHODS: tuple[Method, ...] = get_args(Method)
 SUPERVISED_EMG: tuple[Method, ...] = ("se-full", "se-partial")

@@ -12,20 +12,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
-from orthosis.features import EMG_CHANNELS
+from orthosis.array_types import FloatArray
+from orthosis.features.feature_stage import EMG_CHANNELS
 
-Array = NDArray[np.float64]
 CHANNEL_ANGLES = np.arange(EMG_CHANNELS, dtype=np.float64)
 
 
-def ring_bump(angles: Array, centre: float, spread: float) -> Array:
+def ring_bump(angles: FloatArray, centre: float, spread: float) -> FloatArray:
     """exp(−d²/2σ²) of the circular distance d between ``angles`` (any shape, electrode
     spacings) and ``centre`` on the ring of eight."""
     half = EMG_CHANNELS / 2
     distance = (angles - centre + half) % EMG_CHANNELS - half
-    bump: Array = np.exp(-(distance**2) / (2.0 * spread**2))
+    bump: FloatArray = np.exp(-(distance**2) / (2.0 * spread**2))
     return bump
 
 
@@ -40,11 +39,11 @@ class MuscleGroup:
     secondary_offset: float
     secondary_weight: float
 
-    def pattern(self, angles: Array) -> Array:
+    def pattern(self, angles: FloatArray) -> FloatArray:
         """Activation seen at electrode ``angles`` (…, 8) for unit drive, same shape."""
         main = ring_bump(angles, self.centre, self.spread)
         secondary = ring_bump(angles, self.centre + self.secondary_offset, self.spread)
-        result: Array = main + self.secondary_weight * secondary
+        result: FloatArray = main + self.secondary_weight * secondary
         return result
 
     @classmethod
@@ -65,7 +64,7 @@ class EmgParameters:
 
     extensors: MuscleGroup
     flexors: MuscleGroup
-    floor: Array
+    floor: FloatArray
     rest_flexor_tone: float
     open_amplitude: float
     close_amplitude: float
@@ -87,7 +86,7 @@ class PoseChange:
     flexor co-activation when opening)."""
 
     rotation_channels: float
-    gains: Array
+    gains: FloatArray
     added_flexor_tone: float
     added_open_co_activation: float
 
@@ -102,7 +101,7 @@ class MotorArtefacts:
     units from the splint's vibration and cable motion at the electrodes, and white noise
     (rad) on the joint angle from the same vibration at the finger IMU."""
 
-    emg_per_speed: Array
+    emg_per_speed: FloatArray
     joint_noise_per_speed_rad: float
 
     @classmethod

@@ -13,11 +13,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from orthosis.algorithm_config import AlgorithmConfig, OracleSettings
-from orthosis.armband_alignment import ArmbandAligner, Realignment
-from orthosis.ensemble import (
+from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.algorithm.armband_alignment import ArmbandAligner, Realignment
+from orthosis.algorithm.ensemble import (
     NO_LABEL,
     Ensemble,
     combine,
@@ -26,6 +25,13 @@ from orthosis.ensemble import (
     oracle_labels,
     threshold_intents,
 )
+from orthosis.algorithm.learner_document import (
+    LearnerDocument,
+    ensemble_from_documents,
+    ensemble_to_documents,
+)
+from orthosis.algorithm.linear_discriminant import update
+from orthosis.array_types import FloatArray
 from orthosis.errors import InvalidInputError
 from orthosis.intents import (
     INITIAL_INTENT,
@@ -35,10 +41,6 @@ from orthosis.intents import (
     MotorCommand,
     next_motor_command,
 )
-from orthosis.linear_discriminant import update
-from orthosis.model_file import LearnerDocument, ensemble_from_documents, ensemble_to_documents
-
-Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -46,9 +48,9 @@ class TickOutput:
     """Everything one tick produces. ``filtered`` (η, 3), ``entropies`` (η,), ``ensemble`` (3,)."""
 
     tick: int
-    filtered: Array
-    entropies: Array
-    ensemble: Array
+    filtered: FloatArray
+    entropies: FloatArray
+    ensemble: FloatArray
     intent: Intent
     command: MotorCommand
 
@@ -78,7 +80,7 @@ class InferenceState:
         self.ensemble = ensemble
         self._stacked = ensemble.stacked(self._regularisation)
 
-    def step(self, features: Array, config: AlgorithmConfig) -> TickOutput:
+    def step(self, features: FloatArray, config: AlgorithmConfig) -> TickOutput:
         """One tick on the standardised feature vector ``features`` (d,)."""
         raw = learner_probabilities(self._stacked, features[:, None])
         self.history[:, :, self.position] = raw[:, :, 0]
@@ -142,7 +144,7 @@ class OracleState:
     """Per-learner buffers Xⁱ of oracle-labelled samples and the count of updates so far."""
 
     n_learners: int
-    features: list[list[Array]] = field(default_factory=list)
+    features: list[list[FloatArray]] = field(default_factory=list)
     labels: list[list[int]] = field(default_factory=list)
     oracle_updates: int = 0
 
@@ -158,9 +160,9 @@ class OracleState:
     def observe(
         self,
         ensemble: Ensemble,
-        features: Array,
-        filtered: Array,
-        entropies: Array,
+        features: FloatArray,
+        filtered: FloatArray,
+        entropies: FloatArray,
         settings: OracleSettings,
     ) -> Ensemble | None:
         """Label this tick for the unconfident learners; at ``pool_size`` return the updated
@@ -231,7 +233,7 @@ class DeviceStream:
         self.aligner = aligner
         self.realignments: list[Realignment] = []
 
-    def step(self, features: Array) -> TickOutput:
+    def step(self, features: FloatArray) -> TickOutput:
         if self.aligner is not None:
             features = self.aligner.align(features)
         output = self.inference.step(features, self.config)

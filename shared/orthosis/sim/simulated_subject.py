@@ -23,8 +23,7 @@ from typing import Literal
 
 import numpy as np
 
-from orthosis.drift_effects import Placement, SimulatorEffects, subject_with_effects
-from orthosis.features import EmgKind, FeatureSpec, assemble_features
+from orthosis.features.feature_stage import EmgKind, FeatureSpec, assemble_features
 from orthosis.protocols import (
     ProtocolStep,
     ScriptedSession,
@@ -33,14 +32,15 @@ from orthosis.protocols import (
     free_steps,
 )
 from orthosis.recording import Recording
-from orthosis.simulated_session import (
+from orthosis.sim.drift_effects import Placement, SimulatorEffects, subject_with_effects
+from orthosis.sim.simulated_session import (
     STEP_NS,
     STEP_S,
     LabelStream,
     SessionGenerator,
     SimulatedStreams,
 )
-from orthosis.simulated_subject import SubjectParameters
+from orthosis.sim.subject_physiology import SubjectParameters
 
 __all__ = [
     "STEP_NS",
@@ -160,8 +160,9 @@ class SimulatedSubject:
 
 
 def streams_to_recording(streams: SimulatedStreams, name: str) -> Recording:
-    """Labelled features of every modality through ``orthosis.features.assemble_features``,
-    the feature stage the live standardiser runs."""
+    """Labelled features of every modality through
+    ``orthosis.features.feature_stage.assemble_features``, the feature stage the live
+    standardiser runs."""
     spec = FeatureSpec(emg_kind=streams.emg_kind, motor=True, joint_angle=True, pressure=True)
     features, tick_times = assemble_features(
         spec,
@@ -182,7 +183,7 @@ def streams_to_recording(streams: SimulatedStreams, name: str) -> Recording:
 
 def calibration_recording(seed: int, *, emg_kind: EmgKind = "envelope") -> Recording:
     """Subject ``seed``'s abbreviated protocol as a labelled recording, ready for
-    ``orthosis.methods.train``."""
+    ``orthosis.algorithm.methods.train``."""
     subject = SimulatedSubject(seed)
     streams = subject.perform(subject.protocol("abbreviated"), emg_kind=emg_kind)
     return streams_to_recording(streams, f"simulated-s{seed}-abbreviated")

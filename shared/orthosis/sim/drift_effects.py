@@ -12,19 +12,17 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict
 
-from orthosis.features import EMG_CHANNELS
-from orthosis.simulated_subject import (
+from orthosis.array_types import FloatArray
+from orthosis.features.feature_stage import EMG_CHANNELS
+from orthosis.sim.subject_physiology import (
     EmgParameters,
     FatigueParameters,
     MotorArtefacts,
     PoseChange,
     SubjectParameters,
 )
-
-Array = NDArray[np.float64]
 
 
 class SimulatorEffects(BaseModel):
@@ -94,7 +92,7 @@ class Placement:
     """
 
     seat_rotation_channels: float
-    seat_gains: Array
+    seat_gains: FloatArray
     migration_channels: float
     migration_time_constant_s: float
 
@@ -111,14 +109,14 @@ class Placement:
             migration = 0.0
         return cls(rotation, gains, migration, time_constant)
 
-    def rotation_at(self, seconds: Array) -> Array:
+    def rotation_at(self, seconds: FloatArray) -> FloatArray:
         """Band rotation (electrode spacings) at ``seconds`` from the recording start (n,)."""
         settled = 1.0 - np.exp(-seconds / self.migration_time_constant_s)
-        rotation: Array = self.seat_rotation_channels + self.migration_channels * settled
+        rotation: FloatArray = self.seat_rotation_channels + self.migration_channels * settled
         return rotation
 
 
-def fatigue_level(effort_spent: Array, fatigue: FatigueParameters) -> Array:
+def fatigue_level(effort_spent: FloatArray, fatigue: FatigueParameters) -> FloatArray:
     """F in [0, 1) from the effort spent W (effort-seconds), any shape."""
-    level: Array = 1.0 - np.exp(-effort_spent / fatigue.capacity_effort_s)
+    level: FloatArray = 1.0 - np.exp(-effort_spent / fatigue.capacity_effort_s)
     return level

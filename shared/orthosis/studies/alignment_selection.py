@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis.armband_alignment import (
+from orthosis.algorithm.armband_alignment import (
     EMG_CHANNELS,
     AlignmentSettings,
     block_evidence,
@@ -41,13 +41,13 @@ from orthosis.armband_alignment import (
     gated_gain,
     smooth_fit,
 )
+from orthosis.algorithm.methods import fit_alignment
+from orthosis.algorithm.standardisation import Standardiser
 from orthosis.datasets.recording_source import load_source
 from orthosis.errors import InvalidInputError
-from orthosis.experiment import ExperimentConfig, simulate_subject
-from orthosis.methods import fit_alignment
-from orthosis.model_file import AlignmentDocument
+from orthosis.model.model_file import AlignmentDocument
 from orthosis.recording import Recording
-from orthosis.standardisation import Standardiser
+from orthosis.studies.experiment import ExperimentConfig, simulate_subject
 
 FLOOR_QUANTILES = (0.01, 0.05, 0.2)
 ALLOWANCES_NATS = (0.5, 1.0, 2.0, 4.0, 8.0)

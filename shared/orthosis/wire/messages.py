@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from orthosis.algorithm_config import OracleSettings, Thresholds
+from orthosis.algorithm.algorithm_config import OracleSettings, Thresholds
 from orthosis.errors import InvalidInputError
 from orthosis.intents import Intent, MotorCommand
 

@@ -8,7 +8,7 @@ from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any
 
-from orthosis.messages import (
+from orthosis.wire.messages import (
     SCHEMA_VERSION,
     CalibrationMotorCommand,
     Cue,

@@ -36,14 +36,19 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from orthosis.algorithm.methods import OUR_METHODS, parse_method, train
 from orthosis.datasets.recording_source import load_source, tick_range
 from orthosis.errors import InvalidInputError
-from orthosis.evaluation import REFERENCE_METHOD, EvaluationRow, run_model_aligned, summarise
 from orthosis.intents import Intent, MotorCommand, motor_commands
-from orthosis.methods import OUR_METHODS, parse_method, train
-from orthosis.metrics import motor_command_accuracy, rank_sum_greater, signed_rank_greater
-from orthosis.model_file import Method, Model
+from orthosis.model.model_file import Method, Model
 from orthosis.recording import Recording
+from orthosis.studies.evaluation import (
+    REFERENCE_METHOD,
+    EvaluationRow,
+    run_model_aligned,
+    summarise,
+)
+from orthosis.studies.metrics import motor_command_accuracy, rank_sum_greater, signed_rank_greater
 
 CEILING_LDA = "ceiling-lda"
 CEILING_ENSEMBLE = "ceiling-sm"

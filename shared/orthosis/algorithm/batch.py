@@ -16,9 +16,9 @@ import bottleneck as bn
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis import linear_discriminant
-from orthosis.algorithm_config import AlgorithmConfig
-from orthosis.ensemble import (
+from orthosis.algorithm import linear_discriminant
+from orthosis.algorithm.algorithm_config import AlgorithmConfig
+from orthosis.algorithm.ensemble import (
     NO_LABEL,
     Ensemble,
     combine,
@@ -28,6 +28,7 @@ from orthosis.ensemble import (
     stack_coefficients,
     threshold_intents,
 )
+from orthosis.array_types import FloatArray
 from orthosis.intents import (
     INITIAL_INTENT,
     INITIAL_MOTOR_COMMAND,
@@ -35,8 +36,6 @@ from orthosis.intents import (
     MotorCommand,
     motor_commands,
 )
-
-Array = NDArray[np.float64]
 
 CHUNK_TICKS = 4096
 
@@ -48,8 +47,8 @@ class StreamResult:
 
     intents: NDArray[np.int8]
     commands: NDArray[np.int8]
-    ensemble: Array
-    entropies: Array
+    ensemble: FloatArray
+    entropies: FloatArray
     update_ticks: tuple[int, ...]
     final_ensemble: Ensemble
 
@@ -58,19 +57,19 @@ class StreamResult:
         return len(self.update_ticks)
 
 
-def moving_median(raw: Array, window: int) -> Array:
+def moving_median(raw: FloatArray, window: int) -> FloatArray:
     """Trailing median over the last ``window`` samples (fewer at the start), last axis."""
     # bottleneck refuses a window longer than the data; with min_count=1 a shorter one is
     # the same filter there.
     span = min(window, raw.shape[-1])
-    result: Array = bn.move_median(raw, window=span, axis=-1, min_count=1)
+    result: FloatArray = bn.move_median(raw, window=span, axis=-1, min_count=1)
     return result
 
 
 class _Run:
     """Mutable state of one ``run_stream`` call."""
 
-    def __init__(self, ensemble: Ensemble, config: AlgorithmConfig, columns: Array) -> None:
+    def __init__(self, ensemble: Ensemble, config: AlgorithmConfig, columns: FloatArray) -> None:
         self.config = config
         self.columns = columns  # (d, n)
         self.window = config.median_window_samples
@@ -92,7 +91,7 @@ class _Run:
         self.buffer_ticks: list[list[NDArray[np.int64]]] = [[] for _ in range(self.ensemble.size)]
         self.buffer_labels: list[list[NDArray[np.int64]]] = [[] for _ in range(self.ensemble.size)]
 
-    def emit(self, first: int, filtered: Array, entropies: Array) -> None:
+    def emit(self, first: int, filtered: FloatArray, entropies: FloatArray) -> None:
         """Final outputs for ticks first .. first + m from their filtered Φ̂ (η, 3, m)."""
         combined = combine(filtered, entropies, self.config.oracle.correction_entropy)
         intents = threshold_intents(combined, self.config.thresholds.as_tuple(), self.intent)
@@ -105,7 +104,7 @@ class _Run:
         self.intent = int(intents[-1])
         self.command = MotorCommand(int(commands[-1]))
 
-    def scan_oracle(self, first: int, filtered: Array, entropies: Array) -> int:
+    def scan_oracle(self, first: int, filtered: FloatArray, entropies: FloatArray) -> int:
         """Buffer the oracle's samples from tick ``first`` on; return how many ticks were
         consumed — up to and including the tick whose samples fill the pool, if any."""
         settings = self.config.oracle
@@ -151,7 +150,7 @@ class _Run:
 def run_stream(
     ensemble: Ensemble,
     config: AlgorithmConfig,
-    features: Array,
+    features: FloatArray,
     *,
     chunk_ticks: int = CHUNK_TICKS,
 ) -> StreamResult:
@@ -203,7 +202,13 @@ def run_stream(
 
 
 def _recompute(
-    run: _Run, changed: list[int], history: Array, offset: int, position: int, start: int, stop: int
+    run: _Run,
+    changed: list[int],
+    history: FloatArray,
+    offset: int,
+    position: int,
+    start: int,
+    stop: int,
 ) -> None:
     """Overwrite the changed learners' raw Φ for the rest of the chunk with the new model's."""
     history[changed, :, offset + position :] = learner_probabilities(
@@ -211,7 +216,7 @@ def _recompute(
     )
 
 
-def _recomputed_median(rows: Array, first: int, window: int) -> Array:
+def _recomputed_median(rows: FloatArray, first: int, window: int) -> FloatArray:
     """Moving median of ``rows`` (k, 3, t) from index ``first`` on, with its trailing window."""
     low = max(0, first - (window - 1))
     segment = rows[:, :, low:]

@@ -1,0 +1,2 @@
+"""The simulated subject wearing the orthosis: physiology, sources of drift, and seeded sensor
+sessions."""
