@@ -18,7 +18,7 @@ from orthosis.studies.experiment import ExperimentConfig
 from orthosis.studies.real_data_study import (
     DATASETS,
     REFERENCES,
-    Protocol,
+    StudyProtocol,
     StudyResult,
     StudyRow,
     Summary,
@@ -156,7 +156,7 @@ def run_real(args: argparse.Namespace) -> int:
     """0 when the study ran (data sets without data are skipped with a message), 1 on bad
     data, 2 when no data set was found at all."""
 
-    def progress(protocol: Protocol) -> None:
+    def progress(protocol: StudyProtocol) -> None:
         print(f"running {protocol.name} {protocol.subject}", file=sys.stderr, flush=True)
 
     for output in (args.markdown, args.json_path):

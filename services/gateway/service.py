@@ -89,7 +89,7 @@ def _event(
     )  # fmt: skip
 
 
-class DeviceStreamer:
+class SensorFeed:
     """Publishes one device's source; ``run`` is the body of the device's thread."""
 
     _SCALAR_SCHEMAS: Mapping[Modality, type[SensorMessage]] = {
@@ -275,7 +275,7 @@ class Gateway:
         with contextlib.ExitStack() as stack:
             streamers = []
             for device in settings.devices:
-                streamer = DeviceStreamer(self._session, device, self._sources[device], settings)
+                streamer = SensorFeed(self._session, device, self._sources[device], settings)
                 stack.callback(streamer.close)
                 streamers.append(streamer)
             stack.enter_context(Presence(self._session, SERVICE, settings.devices))

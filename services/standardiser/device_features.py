@@ -1,6 +1,6 @@
-"""Everything the standardiser holds for one device: the active model, the sensor-time
-aligner, the feature assembler and the checks on the device's sensor clock — pure of Zenoh,
-so the service only moves messages in and out.
+"""Everything the standardiser holds for one device: the active model, the
+sensor-time order, the feature assembler and the checks on the device's sensor clock — pure
+of Zenoh, so the service only moves messages in and out.
 
 Clock rules (per device), checked before anything changes: a sample earlier than its topic's
 last one (EMG: not later) is rejected as ``time_went_backwards``, one more than
@@ -32,7 +32,7 @@ from orthosis.wire.messages import (
     SensorMessage,
 )
 from orthosis_services.bus import InputRejectedError
-from orthosis_services.standardiser.alignment import SensorTimeAligner
+from orthosis_services.standardiser.sensor_time_order import SensorTimeOrder
 
 EmgKindSetting = Literal["auto", "raw", "envelope"]
 
@@ -108,7 +108,7 @@ class DeviceFeatures:
         )
         self._assembler: FeatureAssembler | None = None
         self._columns: list[int] = []
-        self._aligner: SensorTimeAligner[SensorMessage] = SensorTimeAligner(
+        self._time_order: SensorTimeOrder[SensorMessage] = SensorTimeOrder(
             [m.value for m in self.modalities], self._lateness_ns
         )
         self._last_ns: dict[Modality, int] = {}
@@ -169,8 +169,8 @@ class DeviceFeatures:
         self._last_ns[modality] = time_ns
         self._newest_ns = time_ns if self._newest_ns is None else max(self._newest_ns, time_ns)
         self._last_received_ns = received_ns
-        stalled_before = self._aligner.stalled
-        for released in self._aligner.add(modality.value, time_ns, message, received_ns):
+        stalled_before = self._time_order.stalled
+        for released in self._time_order.add(modality.value, time_ns, message, received_ns):
             self._push(Modality(released.modality), released.item, outcome)
         self._report_stalls(stalled_before, outcome)
         return outcome
@@ -216,7 +216,7 @@ class DeviceFeatures:
 
     def _assembler_for_push(self) -> FeatureAssembler:
         if self._assembler is None:
-            assert self._emg_kind is not None  # the aligner releases nothing before EMG
+            assert self._emg_kind is not None  # the time order releases nothing before EMG
             flags = {flag: name in self.model.feature_names for name, flag in _HELD.values()}
             spec = FeatureSpec(
                 emg_kind=self._emg_kind, envelope_window_samples=self._window, **flags
@@ -261,7 +261,7 @@ class DeviceFeatures:
         self.ticks_published += len(ticks)
 
     def _report_stalls(self, before: frozenset[str], outcome: Outcome) -> None:
-        after = self._aligner.stalled
+        after = self._time_order.stalled
         for name in sorted(after - before):
             outcome.notices.append(
                 Notice(

@@ -40,8 +40,8 @@ from orthosis_services.bus import InputRejectedError
 from orthosis_services.gateway.pacing import RealtimePacer
 from orthosis_services.gateway.simulated_source import readings_of
 from orthosis_services.gateway.sources import EmgReading, LabelReading, Reading, ScalarReading
-from orthosis_services.standardiser.alignment import SensorTimeAligner
 from orthosis_services.standardiser.device_features import DeviceFeatures
+from orthosis_services.standardiser.sensor_time_order import SensorTimeOrder
 from tests.integration.conftest import Collect, Collector, StartService
 
 MS = 1_000_000
@@ -327,12 +327,12 @@ def test_a_silent_modality_is_reported_as_stalled(
 
 
 @pytest.fixture
-def aligner() -> SensorTimeAligner[str]:
-    return SensorTimeAligner(["emg", "motor", "imu"], lateness_ns=100)
+def aligner() -> SensorTimeOrder[str]:
+    return SensorTimeOrder(["emg", "motor", "imu"], lateness_ns=100)
 
 
 def test_the_aligner_releases_in_sensor_time_order_once_every_modality_has_caught_up(
-    aligner: SensorTimeAligner[str],
+    aligner: SensorTimeOrder[str],
 ) -> None:
     assert aligner.add("emg", 0, "e0", 0) == []  # motor and imu at 0 may still come
     assert aligner.add("imu", 0, "i0", 1) == []
@@ -345,7 +345,7 @@ def test_the_aligner_releases_in_sensor_time_order_once_every_modality_has_caugh
     assert aligner.stalled == frozenset()
 
 
-def test_a_modality_behind_but_not_silent_is_waited_for(aligner: SensorTimeAligner[str]) -> None:
+def test_a_modality_behind_but_not_silent_is_waited_for(aligner: SensorTimeOrder[str]) -> None:
     # A fast replay: imu's subscription lags 500 ns of sensor time but only 5 ns of wall time.
     for t in range(0, 500, 10):
         aligner.add("motor", t, f"m{t}", t // 100)
@@ -357,7 +357,7 @@ def test_a_modality_behind_but_not_silent_is_waited_for(aligner: SensorTimeAlign
 
 
 def test_a_silent_modality_holds_the_others_back_by_the_lateness_at_most(
-    aligner: SensorTimeAligner[str],
+    aligner: SensorTimeOrder[str],
 ) -> None:
     aligner.add("imu", 0, "i0", 0)
     for t in (0, 50, 150):  # at 150 imu is behind, but only just

@@ -39,7 +39,7 @@ def load_recording(source: str | Path) -> Recording:
     return load_source(source)
 
 
-def align_to_model(model: Model, recording: Recording) -> Recording:
+def select_model_columns(model: Model, recording: Recording) -> Recording:
     """Select the model's features from a recording; name any that the recording lacks."""
     missing = [name for name in model.feature_names if name not in recording.feature_names]
     if missing:
@@ -71,11 +71,11 @@ def run_model_aligned(
     The re-alignment reads only the features, never the ensemble's outputs, so the shift
     schedule is decided first, causally, and the ensemble then runs on the aligned stream —
     exactly what the per-tick engine does tick by tick."""
-    aligned = align_to_model(model, recording)
+    selected = select_model_columns(model, recording)
     config = model.document.algorithm
     if thresholds is not None:
         config = config.model_copy(update={"thresholds": thresholds})
-    features = model.standardiser.transform(aligned.features)
+    features = model.standardiser.transform(selected.features)
     alignment = model.alignment
     document = model.document.alignment
     if alignment is None or document is None:

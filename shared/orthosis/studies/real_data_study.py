@@ -61,7 +61,7 @@ MYODISCO_POSITIONS = (1, 2, 3, 4)
 
 
 @dataclass(frozen=True)
-class Protocol:
+class StudyProtocol:
     """One subject's calibration, se-full training and test sources (absolute selectors)."""
 
     name: str
@@ -97,15 +97,15 @@ class StudyResult:
     seeds: tuple[int, ...]
 
 
-def lab_protocols(root: Path) -> list[Protocol]:
+def lab_protocols(root: Path) -> list[StudyProtocol]:
     folder = root / LAB_SESSION
     tests = tuple((name, str(folder / f"{name}.csv")) for name in ("jx_01", "jx_30", "jx_60"))
     jx_00 = str(folder / "jx_00.csv")
     return [
-        Protocol(
+        StudyProtocol(
             "lab-short", "jx", str(folder / "jx_02_short.csv"), None, (("jx_00", jx_00), *tests)
         ),
-        Protocol(
+        StudyProtocol(
             "lab-30s",
             "jx",
             f"{jx_00}#seconds=0-30",
@@ -115,29 +115,31 @@ def lab_protocols(root: Path) -> list[Protocol]:
     ]
 
 
-def myodisco_protocol(subject_dir: Path) -> Protocol:
+def myodisco_protocol(subject_dir: Path) -> StudyProtocol:
     day1 = subject_dir / "day1"
     tests = [("day1 reps 10-19", f"{day1}#reps=10-19"), ("day2", str(subject_dir / "day2"))]
     tests += [
         (f"position {p}", str(subject_dir / "positions" / str(p))) for p in MYODISCO_POSITIONS
     ]
-    return Protocol(
+    return StudyProtocol(
         "myodisco", subject_dir.name, f"{day1}#reps=0-2", f"{day1}#reps=0-9", tuple(tests)
     )
 
 
-def myoarmband_protocol(subject_dir: Path) -> Protocol:
+def myoarmband_protocol(subject_dir: Path) -> StudyProtocol:
     training = subject_dir / "training0"
     tests = tuple((name, str(subject_dir / name)) for name in ("Test0", "Test1"))
-    return Protocol("cote-allard", subject_dir.name, f"{training}#cycles=0", str(training), tests)
+    return StudyProtocol(
+        "cote-allard", subject_dir.name, f"{training}#cycles=0", str(training), tests
+    )
 
 
 def protocols(
     root: Path, datasets: Sequence[str] = DATASETS, subjects: Sequence[str] | None = None
-) -> tuple[list[Protocol], list[str]]:
+) -> tuple[list[StudyProtocol], list[str]]:
     """The protocols whose data is present under ``root``, and a message per data set that
     is absent (or has none of ``subjects``)."""
-    found: list[Protocol] = []
+    found: list[StudyProtocol] = []
     skipped: list[str] = []
     for dataset in datasets:
         if dataset not in DATASETS:
@@ -196,7 +198,7 @@ def halves(test: Recording) -> tuple[Recording, Recording]:
 
 
 def _row(
-    protocol: Protocol, session: str, method: str, scores: Sequence[_Score], ticks: int
+    protocol: StudyProtocol, session: str, method: str, scores: Sequence[_Score], ticks: int
 ) -> StudyRow:
     """Average the scores of one method's seeds (one score if it has no randomness)."""
     accuracies = tuple(s.accuracy for s in scores)
@@ -216,7 +218,7 @@ def _row(
     )
 
 
-def run_protocol(protocol: Protocol, seeds: Sequence[int]) -> list[StudyRow]:
+def run_protocol(protocol: StudyProtocol, seeds: Sequence[int]) -> list[StudyRow]:
     """Every method, both ceilings and the always-extend baseline on every test session."""
     calibration = load_source(protocol.calibration)
     full = load_source(protocol.full) if protocol.full is not None else None
@@ -268,7 +270,7 @@ def run_study(
     *,
     datasets: Sequence[str] = DATASETS,
     subjects: Sequence[str] | None = None,
-    progress: Callable[[Protocol], None] | None = None,
+    progress: Callable[[StudyProtocol], None] | None = None,
 ) -> StudyResult:
     """Every present protocol; ``progress`` is told of each before it runs."""
     if not seeds:

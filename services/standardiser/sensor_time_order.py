@@ -28,7 +28,7 @@ class Released(NamedTuple, Generic[T]):
     item: T
 
 
-class SensorTimeAligner(Generic[T]):
+class SensorTimeOrder(Generic[T]):
     """Reorders samples of ``modalities``; ``driver`` (EMG) sorts last among equal times and
     nothing is released before it has spoken (a tick needs it)."""
 
