@@ -9,7 +9,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -27,6 +27,7 @@ from orthosis.wire.messages import (
     LearnerOutputs,
     ModelAnnouncement,
     OracleStatus,
+    Severity,
 )
 from orthosis_services.bus import Delivery, InputRejectedError, Received, TypedPublisher
 from orthosis_services.bus.model_source import (
@@ -42,8 +43,6 @@ logger = logging.getLogger(__name__)
 
 SERVICE = "inference"
 MAX_PENDING_TICKS = 1024
-
-Severity = Literal["info", "warning", "error"]
 
 
 def effective_algorithm(model: Model, config: DeviceConfig | None) -> AlgorithmConfig:

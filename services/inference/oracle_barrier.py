@@ -12,9 +12,9 @@ that model. In lockstep the wait has no bound; a warning is raised once it lasts
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
-Severity = Literal["info", "warning"]
+from orthosis.wire.messages import Severity
 
 
 @dataclass(frozen=True)

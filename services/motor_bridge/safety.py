@@ -62,11 +62,10 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from orthosis.intents import INITIAL_MOTOR_COMMAND, MotorCommand, next_motor_command
-from orthosis.wire.messages import CalibrationMotorCommand, IntentMessage, Override
+from orthosis.wire.messages import CalibrationMotorCommand, IntentMessage, Override, Severity
 from orthosis_services.motor_bridge.motor_driver import MotorReading
 
 Source = Literal["classifier", "override", "watchdog", "calibration"]
-Severity = Literal["info", "warning", "error"]
 _OverrideState = Literal["none", "pressed", "released"]
 
 MAX_HELD_INTENTS = 1024

@@ -7,7 +7,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -24,6 +24,7 @@ from orthosis.wire.messages import (
     LearnerOutputs,
     ModelAnnouncement,
     OracleStatus,
+    Severity,
 )
 from orthosis_services.bus import Delivery, InputRejectedError, Received, TypedPublisher
 from orthosis_services.bus.model_source import (
@@ -37,8 +38,6 @@ logger = logging.getLogger(__name__)
 
 SERVICE = "oracle"
 KEPT_CONFIGS = 8  # inference is at most a few ticks behind a config change, never 8 changes
-
-Severity = Literal["info", "warning", "error"]
 
 
 class DeviceOracle:

@@ -150,12 +150,16 @@ class ModelAnnouncement(Message):
     model: dict[str, Any]
 
 
+Severity = Literal["info", "warning", "error"]
+"""How much an ``Event`` matters to an operator."""
+
+
 class Event(Message):
     """Something an operator should know: a rejected message, a watchdog hold, an adaptation."""
 
     service: str
     kind: str
-    severity: Literal["info", "warning", "error"]
+    severity: Severity
     text: str
     wall_time_ns: NonNegativeInt
     sensor_time_ns: NonNegativeInt | None = None
