@@ -1,5 +1,5 @@
-"""``orthosis study real``: the real-data study of issue 4 (``orthosis.studies.real_data_study``) as
-Markdown tables on stdout, optionally also written as a Markdown report and a JSON document."""
+"""``orthosis study real``: the real-data study (``orthosis.studies.real_data_study``) as Markdown
+tables on stdout, optionally also written as a Markdown report and a JSON document."""
 
 from __future__ import annotations
 

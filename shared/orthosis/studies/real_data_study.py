@@ -1,4 +1,4 @@
-"""The real-data study of issue 4: the paper's four methods, two within-session supervised
+"""The real-data study: the paper's four methods, two within-session supervised
 ceilings and an always-extend baseline on the lab recordings, MyoDisCo and Côté-Allard, per
 subject and test session.
 

@@ -111,7 +111,7 @@ def device_of(key: str) -> str:
     return check_device_id(parts[1])
 
 
-# Calibration (issue 6): the control plane's protocol runner publishes each cue for the
+# Calibration: the control plane's protocol runner publishes each cue for the
 # subject (the page shows it, a simulated subject follows it) and the protocol's motor
 # commands, which the motor bridge obeys only while a calibration is active.
 def cue(device: str) -> str:

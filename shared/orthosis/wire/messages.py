@@ -166,7 +166,7 @@ class Event(Message):
     details: dict[str, Any] = Field(default_factory=dict)
 
 
-# Calibration (issue 6): cues of a running protocol and the protocol's motor commands.
+# Calibration: cues of a running protocol and the protocol's motor commands.
 class Cue(Message):
     """One step of a calibration protocol, given to the subject at ``sensor_time_ns`` (the
     runner's estimate of the device's sensor clock at the cue). ``label`` is Table I's label
