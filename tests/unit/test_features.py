@@ -1,4 +1,4 @@
-"""The feature stage: envelopes, the alignment rule on hand-computed streams, and the
+"""The feature stage: envelopes, the tick rule on hand-computed streams, and the
 streaming assembler agreeing exactly with the batch function."""
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ def test_tick_derivative_is_difference_over_10_ms() -> None:
     np.testing.assert_allclose(tick_derivative([1.0, 1.5, 1.5, 0.5]), [0.0, 50.0, 0.0, -100.0])
 
 
-# --- the alignment rule, by hand -----------------------------------------------------------
+# --- the tick rule, by hand -----------------------------------------------------------
 
 
 def test_feature_names_follow_paper_order() -> None:

@@ -1,7 +1,7 @@
 """The per-sample streaming form of the feature stage for the live standardiser: a
 ``FeatureAssembler`` per device whose state is explicit and JSON-serialisable, equal bit for
-bit to ``orthosis.features.feature_stage.assemble_features`` (the resampling rule is in
-that module)."""
+bit to ``orthosis.features.feature_stage.assemble_features`` (the tick rule is in that
+module)."""
 
 from __future__ import annotations
 

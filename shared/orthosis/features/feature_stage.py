@@ -1,10 +1,10 @@
-"""The feature stage: EMG envelopes and the alignment of multi-rate sensor streams onto the
+"""The feature stage: EMG envelopes and the multi-rate sensor streams sampled onto the
 100 Hz tick grid of sensor time, as a vectorised batch function (offline); its per-sample
 streaming twin for the live standardiser is
 ``orthosis.features.feature_assembler.FeatureAssembler``, and the two agree bit for bit.
 
-Alignment rule
---------------
+Tick rule
+---------
 - Ticks fall at ``T_k = k · 10 ms`` of sensor time; ``k`` is the tick index.
 - EMG, the mandatory modality, drives the ticks: when an EMG sample of time ``t`` arrives,
   every tick not yet emitted with ``T ≤ t`` is emitted, in order, so ticks are consecutive.
@@ -154,7 +154,7 @@ def assemble_features(
     pressure: SampleStream | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """Whole streams → ``(features (n_ticks, d) float64, tick_time_ns (n_ticks,) int64)``,
-    by the alignment rule of this module; a stream is given exactly when ``spec`` says
+    by the tick rule of this module; a stream is given exactly when ``spec`` says
     its modality is present."""
     given = {"motor": motor, "joint_angle": joint_angle, "pressure": pressure}
     for name, stream in given.items():
