@@ -13,6 +13,13 @@ BLOCK a slow subscriber stalls the publisher):
   losing one is worse than the publisher waiting, and they are too rare to back anything up.
   Their publishers (a button, the control plane, the oracle) are not on the 100 Hz path.
 * Events are best effort at the lowest priority: they must never compete with control.
+* Acknowledgements (a service's answer to a config or model) are reliable and use BLOCK at
+  the priority of the state they answer: a deployer waits for exactly one, so losing it turns
+  a success into a timeout. They are as rare as configs and models (one per one received),
+  so even inference's worker, which sends them between ticks, waits at most rarely.
+
+Every class is ``Reliability.RELIABLE`` (retransmitted on a lossy link); what differs is what
+happens when a queue is full. ``publish`` (a session put) is always reliable too.
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ class _QoS(NamedTuple):
     congestion_control: zenoh.CongestionControl
     priority: zenoh.Priority
     express: bool
+    reliability: zenoh.Reliability = zenoh.Reliability.RELIABLE
 
 
 @unique  # equal QoS tuples would silently alias two members
@@ -54,6 +62,8 @@ class Delivery(Enum):
     STATE = _QoS(zenoh.CongestionControl.BLOCK, zenoh.Priority.INTERACTIVE_HIGH, False)
     #: events: lossy, lowest priority.
     TELEMETRY = _QoS(zenoh.CongestionControl.DROP, zenoh.Priority.DATA_LOW, False)
+    #: ack: lossless (the publisher waits), interactive priority, unbatched (someone waits).
+    ACKNOWLEDGEMENT = _QoS(zenoh.CongestionControl.BLOCK, zenoh.Priority.INTERACTIVE_HIGH, True)
 
 
 class TypedPublisher(Generic[M]):
@@ -75,6 +85,7 @@ class TypedPublisher(Generic[M]):
             congestion_control=qos.congestion_control,
             priority=qos.priority,
             express=qos.express,
+            reliability=qos.reliability,
         )
 
     def put(self, message: M) -> None:

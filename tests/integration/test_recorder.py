@@ -23,6 +23,9 @@ from mcap.summary import Summary
 from orthosis.intents import Intent, MotorCommand
 from orthosis.wire import keys
 from orthosis.wire.messages import (
+    AcknowledgedConfig,
+    AcknowledgedModel,
+    Acknowledgement,
     CalibrationMotorCommand,
     Cue,
     DeviceConfig,
@@ -128,6 +131,16 @@ def session_of(device: str) -> dict[str, list[Message]]:
             Event(device=d, service="test", kind="note", severity="info", text=f"note {i}",
                   wall_time_ns=time.time_ns(), sensor_time_ns=i * MS if i else None)
             for i in range(3)
+        ],
+        keys.acknowledgement(d): [
+            Acknowledgement(device=d, service="inference",
+                            subject=AcknowledgedConfig(config_version=1), outcome="applied",
+                            text="config version 1 in force", wall_time_ns=time.time_ns()),
+            Acknowledgement(device=d, service="inference",
+                            subject=AcknowledgedModel(model_version=1, fingerprint="0" * 64),
+                            outcome="rejected", reason="incompatible_model",
+                            text="model version 1: its features differ",
+                            wall_time_ns=time.time_ns()),
         ],
     }  # fmt: skip
     return {**sensors, **ticks, **rare}

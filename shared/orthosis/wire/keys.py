@@ -3,7 +3,8 @@
 The core builds key strings only; it never touches Zenoh. Layout:
 ``orthosis/<device>/sensors/<modality>``, ``.../features``, ``.../learners``, ``.../intent``,
 ``.../motor/command``, ``.../motor/state``, ``.../label``, ``.../model``, ``.../config``,
-``.../override``, ``.../events``, ``.../oracle/status``; presence as liveliness tokens
+``.../override``, ``.../events``, ``.../ack`` (acknowledgements of config and model),
+``.../oracle/status``; presence as liveliness tokens
 under ``orthosis/<device>/alive/``.
 """
 
@@ -90,6 +91,10 @@ def events(device: str) -> str:
     return f"{device_root(device)}/events"
 
 
+def acknowledgement(device: str) -> str:
+    return f"{device_root(device)}/ack"
+
+
 def alive(device: str, service: str) -> str:
     """Liveliness token of one service instance serving one device."""
     return f"{device_root(device)}/alive/{service}"
@@ -101,6 +106,7 @@ def everything(device: str) -> str:
 
 ALL_DEVICES = f"{ROOT}/*"
 ALL_ALIVE = f"{ROOT}/*/alive/*"
+ALL_ACKNOWLEDGEMENTS = f"{ROOT}/*/ack"
 
 
 def device_of(key: str) -> str:

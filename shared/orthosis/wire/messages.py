@@ -10,7 +10,14 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from orthosis.algorithm.algorithm_config import OracleSettings, Thresholds
 from orthosis.errors import InvalidInputError
@@ -164,6 +171,52 @@ class Event(Message):
     wall_time_ns: NonNegativeInt
     sensor_time_ns: NonNegativeInt | None = None
     details: dict[str, Any] = Field(default_factory=dict)
+
+
+class AcknowledgedConfig(BaseModel):
+    """The config an ``Acknowledgement`` answers, by its version."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    kind: Literal["config"] = "config"
+    config_version: NonNegativeInt
+
+
+class AcknowledgedModel(BaseModel):
+    """The model an ``Acknowledgement`` answers: its version and its fingerprint (SHA-256 of
+    the model document's canonical JSON), since two models can share a version."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    kind: Literal["model"] = "model"
+    model_version: NonNegativeInt
+    fingerprint: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
+
+
+Outcome = Literal["applied", "rejected"]
+"""What a service did with a config or model it received."""
+
+
+class Acknowledgement(Message):
+    """A service's answer to one config or model: ``applied`` (in force from its next tick)
+    or ``rejected``, then with a ``reason`` (e.g. ``stale_config_version``). ``text`` says it
+    for a person. Unlike an ``Event`` it travels reliably, so a deployer can wait for it."""
+
+    service: str
+    subject: Annotated[AcknowledgedConfig | AcknowledgedModel, Field(discriminator="kind")]
+    outcome: Outcome
+    reason: str | None = None
+    text: str
+    wall_time_ns: NonNegativeInt
+
+    @model_validator(mode="after")
+    def _reason_iff_rejected(self) -> Acknowledgement:
+        if (self.outcome == "rejected") != bool(self.reason):
+            raise ValueError(
+                f"outcome {self.outcome!r} with reason {self.reason!r}: a rejection needs a "
+                "reason, an application has none"
+            )
+        return self
 
 
 # Calibration (issue 6): cues of a running protocol and the protocol's motor commands.

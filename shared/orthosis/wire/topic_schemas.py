@@ -10,6 +10,7 @@ from typing import Any
 
 from orthosis.wire.messages import (
     SCHEMA_VERSION,
+    Acknowledgement,
     CalibrationMotorCommand,
     Cue,
     DeviceConfig,
@@ -50,6 +51,7 @@ TOPIC_SCHEMAS: Mapping[str, type[Message]] = MappingProxyType(
         "motor/state": MotorState,
         "override": Override,
         "events": Event,
+        "ack": Acknowledgement,
         "calibration/cue": Cue,
         "calibration/motor": CalibrationMotorCommand,
     }
