@@ -30,6 +30,7 @@ from orthosis.wire.messages import (
     Severity,
 )
 from orthosis_services.bus import Delivery, InputRejectedError, Received, TypedPublisher
+from orthosis_services.bus.acknowledgements import AcknowledgementPublisher
 from orthosis_services.bus.model_source import (
     ModelQueryable,
     ModelSwitch,
@@ -84,6 +85,7 @@ class DeviceInference:
             session, keys.intent(device), IntentMessage, Delivery.CONTROL_STREAM
         )
         self._queryable = ModelQueryable(session, device, announcement_of(model, device))
+        self._acks = AcknowledgementPublisher(session, SERVICE, device)
 
     @property
     def config_version(self) -> int:
@@ -93,6 +95,7 @@ class DeviceInference:
         self._queryable.close()
         self._learners.close()
         self._intents.close()
+        self._acks.close()
 
     # --- handlers (worker thread) -----------------------------------------------------------
 
@@ -123,7 +126,11 @@ class DeviceInference:
 
     def on_model(self, received: Received[ModelAnnouncement]) -> None:
         announcement = received.message
-        switch = model_switch(self.model, announcement)
+        try:
+            switch = model_switch(self.model, announcement)
+        except InputRejectedError as rejected:
+            self._acks.model_rejected(announcement, rejected)
+            raise
         if switch is None:
             return  # our own version, or an older one answered by a lagging queryable
         model, recalibrated = switch.model, switch.recalibration
@@ -141,6 +148,7 @@ class DeviceInference:
             armband_shift=model.alignment_shift,
             fingerprint=model_fingerprint(model),
         )
+        self._acks.model_adopted(model)
 
     def switch_to(self, switch: ModelSwitch, announcement: ModelAnnouncement) -> None:
         """Adopt a newer model of the same lineage, or restart with a recalibration: a new
@@ -166,13 +174,16 @@ class DeviceInference:
     def on_config(self, received: Received[DeviceConfig]) -> None:
         config = received.message
         if config.config_version == self.config_version:
+            self._acks.config_applied(config)  # its deployer waits, if a query reply came first
             return  # the same config again (a query reply and a put of it, say)
         if config.config_version < self.config_version:
-            raise InputRejectedError(
+            rejected = InputRejectedError(
                 "stale_config_version",
                 f"config_version {config.config_version} is older than the applied "
                 f"{self.config_version}",
             )
+            self._acks.config_rejected(config, rejected)
+            raise rejected
         self.config = config
         self.algorithm = effective_algorithm(self.model, config)
         self.event(
@@ -183,6 +194,7 @@ class DeviceInference:
             thresholds=config.thresholds.model_dump(),
             oracle=config.oracle.model_dump(),
         )
+        self._acks.config_applied(config)
 
     # --- ticks --------------------------------------------------------------------------------
 
