@@ -12,7 +12,13 @@ from dataclasses import dataclass, field
 from typing import cast
 
 from orthosis.intents import Intent, MotorCommand
-from orthosis.wire.messages import Event, IntentMessage, MotorCommandMessage
+from orthosis.wire.messages import (
+    AcknowledgedConfig,
+    Acknowledgement,
+    Event,
+    IntentMessage,
+    MotorCommandMessage,
+)
 from orthosis_services.control_plane.api_models import (
     DeviceStatus,
     IntentName,
@@ -121,6 +127,18 @@ class DeviceStatusBoard:
                 version = event.details.get("model_version")
                 if isinstance(version, int):
                     state.model_version = version
+
+    def acknowledgement(self, acknowledgement: Acknowledgement) -> None:
+        """Inference's applied config version, from its acknowledgement (which, unlike the
+        event, is never dropped)."""
+        subject = acknowledgement.subject
+        if (
+            acknowledgement.service == "inference"
+            and acknowledgement.outcome == "applied"
+            and isinstance(subject, AcknowledgedConfig)
+        ):
+            with self._lock:
+                self._device(acknowledgement.device).applied_version = subject.config_version
 
     def model(self, device: str, model_version: int, oracle_updates: int) -> None:
         with self._lock:

@@ -1,8 +1,8 @@
-"""The control plane's side of the bus: it watches presence, intents, motor commands, models
-and events of every device; serves each device's stored config on the
+"""The control plane's side of the bus: it watches presence, intents, motor commands, models,
+events and acknowledgements of every device; serves each device's stored config on the
 ``keys.config`` queryable (so a late starter gets it); publishes configs and models; and lets
-a caller wait until inference confirms a change (its ``config_applied`` / ``model_adopted``
-event, or an intent that already carries the new version)."""
+a caller wait until inference confirms a change (its ``Acknowledgement``, or an intent that
+already carries the new config version)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ from orthosis.errors import InvalidInputError
 from orthosis.model.model_file import Model
 from orthosis.wire import keys
 from orthosis.wire.messages import (
+    Acknowledgement,
     DeviceConfig,
     Event,
     IntentMessage,
@@ -41,12 +42,17 @@ from orthosis_services.bus.model_source import (
     model_fingerprint,
 )
 from orthosis_services.control_plane.api_models import StreamItem
+from orthosis_services.control_plane.confirmations import (
+    Expectation,
+    Judge,
+    Observation,
+    judge_config,
+    judge_model,
+)
 from orthosis_services.control_plane.device_status import DeviceStatusBoard, intent_name
 from orthosis_services.control_plane.errors import (
-    ChangeRejectedError,
     ControlPlaneError,
     ModelUnavailableError,
-    NotAcknowledgedError,
     UnknownDeviceError,
 )
 from orthosis_services.control_plane.settings import ControlPlaneSettings
@@ -56,43 +62,10 @@ from orthosis_services.control_plane.stream_hub import StreamHub
 logger = logging.getLogger(__name__)
 
 SERVICE = "control_plane"
-ACKNOWLEDGING_SERVICE = "inference"
 MODEL_SERVERS = frozenset({"inference", "oracle"})
 _JSON = zenoh.Encoding.APPLICATION_JSON
 
-Observation = Event | IntentMessage
 ModelListener = Callable[[ModelAnnouncement], None]
-
-
-class Expectation:
-    """Waits for the first observation of one device that ``outcome`` judges: True means
-    confirmed, a string means refused for that reason, None means not yet."""
-
-    def __init__(self, device: str, outcome: Callable[[Observation], bool | str | None]) -> None:
-        self.device = device
-        self._outcome = outcome
-        self._done = threading.Event()
-        self.refusal: str | None = None
-
-    def observe(self, observation: Observation) -> None:
-        if self._done.is_set():
-            return
-        verdict = self._outcome(observation)
-        if isinstance(verdict, str):
-            self.refusal = verdict
-            self._done.set()
-        elif verdict:
-            self._done.set()
-
-    def wait(self, timeout_s: float, what: str) -> None:
-        """Return once confirmed; ``ChangeRejectedError`` or ``NotAcknowledgedError``."""
-        if not self._done.wait(timeout_s):
-            raise NotAcknowledgedError(
-                f"{ACKNOWLEDGING_SERVICE} of device {self.device!r} did not confirm {what} "
-                f"within {timeout_s:g} s (is it running?)"
-            )
-        if self.refusal is not None:
-            raise ChangeRejectedError(f"{ACKNOWLEDGING_SERVICE} refused {what}: {self.refusal}")
 
 
 class PipelineLink:
@@ -107,6 +80,10 @@ class PipelineLink:
         self.hub = StreamHub()
         self._reporter = RejectionReporter(SERVICE, EventPublisher(session))
         self._inbox = Inbox(session, self._reporter)
+        # Acknowledgements have an inbox and a thread of their own: a full main inbox drops
+        # samples, and no flood of intents or events may cost a waiting change its answer.
+        self._ack_reporter = RejectionReporter(SERVICE, EventPublisher(session))
+        self._ack_inbox = Inbox(session, self._ack_reporter)
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._expectations: set[Expectation] = set()
@@ -121,6 +98,7 @@ class PipelineLink:
         urgent = Precedence.URGENT
         every = keys.ALL_DEVICES
         self._inbox.subscribe(f"{every}/events", Event, self._on_event, precedence=urgent)
+        self._ack_inbox.subscribe(keys.ALL_ACKNOWLEDGEMENTS, Acknowledgement, self._on_ack)
         self._inbox.subscribe(
             f"{every}/model", ModelAnnouncement, self._on_model, precedence=urgent
         )
@@ -140,6 +118,9 @@ class PipelineLink:
         )
         self._threads = [
             threading.Thread(target=self._work, name="control-plane bus", daemon=True),
+            threading.Thread(
+                target=self._work_acks, name="control-plane acknowledgements", daemon=True
+            ),
             threading.Thread(target=self._serve_config, name="control-plane config", daemon=True),
         ]
         for thread in self._threads:
@@ -152,8 +133,14 @@ class PipelineLink:
         if self._queryable is not None:
             undeclare_quietly(self._queryable)
         self._inbox.close()
+        self._ack_inbox.close()
         for thread in self._threads:
             thread.join(5.0)
+
+    @property
+    def rejected_acknowledgements(self) -> int:
+        """How many acknowledgements were malformed or misaddressed (and ignored)."""
+        return self._ack_reporter.counter.total()
 
     @property
     def stopping(self) -> bool:
@@ -185,20 +172,7 @@ class PipelineLink:
     def publish_config(self, config: DeviceConfig, timeout_s: float) -> None:
         """Publish ``config`` and wait until inference applied it (or a newer one)."""
         version = config.config_version
-
-        def outcome(seen: Observation) -> bool | str | None:
-            if isinstance(seen, IntentMessage):
-                return seen.config_version >= version
-            if seen.service != ACKNOWLEDGING_SERVICE:
-                return None
-            if seen.kind == "config_applied":
-                applied = seen.details.get("config_version")
-                return isinstance(applied, int) and applied >= version
-            if seen.kind == "rejected" and seen.details.get("topic") == "config":
-                return seen.text
-            return None
-
-        with self._expecting(config.device, outcome) as expectation:
+        with self._expecting(config.device, judge_config(version)) as expectation:
             publish(self.session, keys.config(config.device), config, Delivery.STATE)
             expectation.wait(timeout_s, f"config version {version}")
 
@@ -244,26 +218,7 @@ class PipelineLink:
         refused it or adopted another model of that version or a later one first (the oracle
         may announce its own update of the old model as the same next version meanwhile)."""
         version, fingerprint = model.version, model_fingerprint(model)
-
-        def outcome(seen: Observation) -> bool | str | None:
-            # Not intents: they name a version, not which model of that version runs.
-            if isinstance(seen, IntentMessage) or seen.service != ACKNOWLEDGING_SERVICE:
-                return None
-            if seen.kind == "model_adopted":
-                adopted = seen.details.get("model_version")
-                if not isinstance(adopted, int) or adopted < version:
-                    return None
-                if adopted == version and seen.details.get("fingerprint") == fingerprint:
-                    return True
-                return (
-                    f"it adopted another model as version {adopted} first (an oracle update "
-                    "announced meanwhile?), so the deployed model is not in force; try again"
-                )
-            if seen.kind == "rejected" and seen.details.get("topic") == "model":
-                return seen.text
-            return None
-
-        with self._expecting(device, outcome) as expectation:
+        with self._expecting(device, judge_model(version, fingerprint)) as expectation:
             publish(
                 self.session, keys.model(device), announcement_of(model, device), Delivery.STATE
             )
@@ -273,11 +228,9 @@ class PipelineLink:
     # --- waiting ------------------------------------------------------------------------------
 
     @contextmanager
-    def _expecting(
-        self, device: str, outcome: Callable[[Observation], bool | str | None]
-    ) -> Iterator[Expectation]:
+    def _expecting(self, device: str, judge: Judge) -> Iterator[Expectation]:
         """Register before publishing, so a fast confirmation cannot be missed."""
-        expectation = Expectation(device, outcome)
+        expectation = Expectation(device, judge)
         with self._lock:
             self._expectations.add(expectation)
         try:
@@ -299,12 +252,23 @@ class PipelineLink:
             try:
                 self._inbox.dispatch(0.05)
                 self._reporter.flush()
-            except Exception:  # a bug in a handler must not end the thread: no ack would come
+            except Exception:  # a bug in a handler must not end the thread
                 logger.exception("%s: a bus message handler failed", SERVICE)
+
+    def _work_acks(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._ack_inbox.dispatch(0.05)
+                self._ack_reporter.flush()
+            except Exception:  # a bug in a handler must not end the thread: no ack would come
+                logger.exception("%s: an acknowledgement handler failed", SERVICE)
+
+    def _on_ack(self, received: Received[Acknowledgement]) -> None:
+        self.board.acknowledgement(received.message)
+        self._observe(received.device, received.message)
 
     def _on_event(self, received: Received[Event]) -> None:
         self.board.event(received.message)
-        self._observe(received.device, received.message)
 
     def _on_model(self, received: Received[ModelAnnouncement]) -> None:
         announcement = received.message

@@ -15,7 +15,7 @@ import zenoh
 
 from orthosis.model.model_file import Model, load_model
 from orthosis.wire import keys
-from orthosis.wire.messages import Event, ModelAnnouncement
+from orthosis.wire.messages import AcknowledgedModel, Acknowledgement, ModelAnnouncement
 from orthosis_services.bus import Delivery, Presence, publish
 from orthosis_services.bus.model_source import (
     ModelQueryable,
@@ -175,7 +175,7 @@ def test_a_restore_is_refused_when_inference_adopts_another_model_of_that_versio
 ) -> None:
     """The race of a restore with the oracle: both announce the running version + 1 and
     inference adopts the oracle's. Inference's side is played here on the real bus (its model
-    queryable, its presence, its ``model_adopted`` event) so that the order is certain."""
+    queryable, its presence, its acknowledgement) so that the order is certain."""
     running = Model(load_model(model_path).document.model_copy(update={"model_version": 3}))
     queryable = ModelQueryable(session, DEVICE, announcement_of(running, DEVICE))
     presence = Presence(session, "inference", [DEVICE])
@@ -197,11 +197,13 @@ def test_a_restore_is_refused_when_inference_adopts_another_model_of_that_versio
                 # (None) the restore's own.
                 fingerprint = model_fingerprint(model_of(ours) if adopted is None else adopted)
                 publish(
-                    session, keys.events(DEVICE),
-                    Event(device=DEVICE, service="inference", kind="model_adopted",
-                          severity="info", text="model version 4 in force", wall_time_ns=1,
-                          details={"model_version": 4, "fingerprint": fingerprint}),
-                    Delivery.STATE,
+                    session, keys.acknowledgement(DEVICE),
+                    Acknowledgement(device=DEVICE, service="inference",
+                                    subject=AcknowledgedModel(model_version=4,
+                                                              fingerprint=fingerprint),
+                                    outcome="applied", text="model version 4 in force",
+                                    wall_time_ns=1),
+                    Delivery.ACKNOWLEDGEMENT,
                 )  # fmt: skip
                 assert answer.result(60.0).status_code == expected_status, answer.result().text
             refused = [a for a in client.get("/api/audit").json() if "restored" in a["action"]]
