@@ -5,45 +5,45 @@ that opens (and closes) the one session and stops cleanly on SIGINT/SIGTERM.
 
 A service in full (see ``orthosis_services.motor_bridge`` for a real one)::
 
-    import argparse, threading
+    import threading
     import zenoh
-    from pydantic_settings import BaseSettings, SettingsConfigDict
+    from pydantic import Field
+    from pydantic_settings import SettingsConfigDict
     from orthosis.wire import keys
     from orthosis.wire.messages import FeatureVector, IntentMessage
     from orthosis_services import bus
 
-    class EchoSettings(BaseSettings):
+    class EchoSettings(bus.DeviceServiceSettings):  # --device, --event-interval-s, --log-level
         model_config = SettingsConfigDict(env_prefix="ORTHOSIS_ECHO_")
-        device: str = "d1"
+        gain: float = Field(1.0, description="what the echo multiplies by")  # --gain, ..._GAIN
 
-    def serve(session: zenoh.Session, settings: EchoSettings, stop: threading.Event) -> None:
-        reporter = bus.RejectionReporter("echo", bus.EventPublisher(session))
-        intents = bus.TypedPublisher(
-            session, keys.intent(settings.device), IntentMessage, bus.Delivery.CONTROL_STREAM
-        )
+    class Echo:
+        def __init__(self, session: zenoh.Session, settings: EchoSettings) -> None:
+            self._session, self._settings = session, settings
 
-        def on_features(received: bus.Received[FeatureVector]) -> None:
-            ...  # runs in this thread; raise bus.InputRejectedError(reason, text) to reject
-            intents.put(...)
+        def serve(self, stop: threading.Event) -> None:
+            session, device = self._session, self._settings.devices[0]
+            reporter = bus.RejectionReporter("echo", bus.EventPublisher(session))
+            intents = bus.TypedPublisher(
+                session, keys.intent(device), IntentMessage, bus.Delivery.CONTROL_STREAM
+            )
 
-        with bus.Inbox(session, reporter) as inbox:
-            inbox.subscribe(keys.features(settings.device), FeatureVector, on_features)
-            with bus.Presence(session, "echo", [settings.device]):  # ready
-                while not stop.is_set():
-                    inbox.dispatch(timeout_s=0.01)  # never blocks longer: timers stay on time
-                    reporter.flush()
-        intents.close()
+            def on_features(received: bus.Received[FeatureVector]) -> None:
+                ...  # runs in this thread; raise bus.InputRejectedError(reason, text) to reject
+                intents.put(...)
+
+            with bus.Inbox(session, reporter) as inbox:
+                inbox.subscribe(keys.features(device), FeatureVector, on_features)
+                with bus.Presence(session, "echo", [device]):  # ready
+                    while not stop.is_set():
+                        inbox.dispatch(timeout_s=0.01)  # never blocks longer: timers on time
+                        reporter.flush()
+            intents.close()
 
     def main(argv: list[str] | None = None) -> int:
-        parser = argparse.ArgumentParser(argument_default=argparse.SUPPRESS)
-        parser.add_argument("--device")
-        bus.add_service_arguments(parser)  # --connect/--listen/--mode/..., --settings-file
-        args = parser.parse_args(argv)
-        settings = bus.settings_from_args(EchoSettings, args)
-        bus.configure_logging(getattr(args, "log_level", "INFO"))
-        return bus.run_service(
-            "echo", bus.bus_settings_from_args(args), lambda s, stop: serve(s, settings, stop)
-        )
+        # Flags from EchoSettings' fields, plus --connect/--listen/--mode/..., --settings-file.
+        parser = bus.service_parser(EchoSettings, "echo", "Echo features as intents.")
+        return bus.run_settings_service(parser, argv, EchoSettings, "echo", Echo)
 
 Tests and the launcher wait for readiness with
 ``bus.wait_for_presence(session, [keys.alive("d1", "echo")], timeout_s=10)``.
@@ -62,13 +62,24 @@ from orthosis_services.bus.rejections import RejectionCounter, RejectionKey, Rej
 from orthosis_services.bus.sequence import SequenceGuard, SequenceViolation
 from orthosis_services.bus.service_runtime import (
     Serve,
+    Serving,
     add_service_arguments,
     configure_logging,
     open_session,
     parse_service_settings,
     run_service,
-    settings_from_args,
+    run_settings_service,
+    service_parser,
     stop_on_signals,
+)
+from orthosis_services.bus.service_settings import (
+    DeviceServiceSettings,
+    ServiceSettings,
+    StreamServiceSettings,
+    add_settings_arguments,
+    cli_flag,
+    environment_only,
+    settings_from_args,
 )
 from orthosis_services.bus.settings_loading import UnknownSettingError, load_settings
 from orthosis_services.bus.typed_subscriber import (
@@ -91,6 +102,7 @@ __all__ = [
     "BusConnectionError",
     "BusSettings",
     "Delivery",
+    "DeviceServiceSettings",
     "EventPublisher",
     "Inbox",
     "InputRejectedError",
@@ -105,13 +117,19 @@ __all__ = [
     "SequenceViolation",
     "Serve",
     "ServiceError",
+    "ServiceSettings",
+    "Serving",
+    "StreamServiceSettings",
     "Subscription",
     "TypedPublisher",
     "UnknownSettingError",
     "add_bus_arguments",
     "add_service_arguments",
+    "add_settings_arguments",
     "bus_settings_from_args",
+    "cli_flag",
     "configure_logging",
+    "environment_only",
     "load_settings",
     "make_zenoh_config",
     "open_session",
@@ -119,6 +137,8 @@ __all__ = [
     "publish",
     "query_into",
     "run_service",
+    "run_settings_service",
+    "service_parser",
     "settings_from_args",
     "stop_on_signals",
     "topic_of",

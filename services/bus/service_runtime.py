@@ -16,14 +16,19 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
-from typing import Any, TypeVar
+from typing import Protocol, TypeVar
 
 import zenoh
-from pydantic_settings import BaseSettings
 
 from orthosis_services.bus.errors import BusConnectionError
-from orthosis_services.bus.settings_loading import load_settings
+from orthosis_services.bus.service_settings import (
+    ServiceSettings,
+    add_settings_arguments,
+    environment_epilog,
+    settings_from_args,
+)
 from orthosis_services.bus.zenoh_config import (
+    BUS_ENV_PREFIX,
     BusSettings,
     add_bus_arguments,
     bus_settings_from_args,
@@ -32,16 +37,17 @@ from orthosis_services.bus.zenoh_config import (
 
 logger = logging.getLogger(__name__)
 
-S = TypeVar("S", bound=BaseSettings)
+S = TypeVar("S", bound=ServiceSettings)
 Serve = Callable[[zenoh.Session, threading.Event], None]
 
 
-def add_service_arguments(parser: argparse.ArgumentParser) -> None:
-    """The arguments every service shares: the Zenoh group, ``--settings-file``, ``--log-level``.
+class Serving(Protocol):
+    def serve(self, stop: threading.Event) -> None: ...
 
-    Build the parser with ``argument_default=argparse.SUPPRESS`` so that only the arguments
-    actually given reach ``settings_from_args`` and the environment fills in the rest.
-    """
+
+def add_service_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments every service shares that are no service setting: the Zenoh group and
+    ``--settings-file``. Absent, they fall back to the environment and the defaults."""
     add_bus_arguments(parser)
     parser.add_argument(
         "--settings-file",
@@ -50,22 +56,21 @@ def add_service_arguments(parser: argparse.ArgumentParser) -> None:
         default=argparse.SUPPRESS,
         help="dotenv file of ORTHOSIS_* settings (below CLI and environment in precedence)",
     )
-    parser.add_argument(
-        "--log-level",
-        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
-        default=argparse.SUPPRESS,
-        help="log level (default INFO)",
+
+
+def service_parser(
+    settings_class: type[ServiceSettings], service: str, description: str | None
+) -> argparse.ArgumentParser:
+    """The whole command line of ``service`` (``orthosis-<service>``): a flag per setting of
+    ``settings_class``, then the shared arguments; the help ends with where else the settings
+    come from. ``description``, the help's first paragraph, is its cli module's docstring."""
+    epilog = environment_epilog(settings_class, {"zenoh": BUS_ENV_PREFIX})
+    parser = argparse.ArgumentParser(
+        prog="orthosis-" + service.replace("_", "-"), description=description, epilog=epilog
     )
-
-
-def settings_from_args(cls: type[S], args: argparse.Namespace) -> S:
-    """``cls`` from the given CLI arguments whose names are fields of ``cls``, then the
-    environment, then ``--settings-file``, then defaults. Raises ``ValueError`` (pydantic's
-    ``ValidationError`` or ``UnknownSettingError``) naming what is wrong."""
-    given: dict[str, Any] = {
-        name: value for name, value in vars(args).items() if name in cls.model_fields
-    }
-    return load_settings(cls, given, getattr(args, "settings_file", None))
+    add_settings_arguments(parser, settings_class)
+    add_service_arguments(parser)
+    return parser
 
 
 def parse_service_settings(
@@ -79,8 +84,21 @@ def parse_service_settings(
         bus = bus_settings_from_args(args)
     except ValueError as error:  # pydantic's ValidationError or an unknown setting name
         parser.error(str(error))
-    configure_logging(getattr(settings, "log_level", "INFO"))
+    configure_logging(settings.log_level)
     return settings, bus
+
+
+def run_settings_service(
+    parser: argparse.ArgumentParser,
+    argv: list[str] | None,
+    settings_class: type[S],
+    service: str,
+    make: Callable[[zenoh.Session, S], Serving],
+) -> int:
+    """``main()`` of a service built from its session and settings alone: parse (exit 2 on
+    bad settings), then run it until SIGINT/SIGTERM."""
+    settings, bus = parse_service_settings(parser, argv, settings_class)
+    return run_service(service, bus, lambda session, stop: make(session, settings).serve(stop))
 
 
 def configure_logging(level: str) -> None:

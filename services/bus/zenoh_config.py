@@ -15,23 +15,23 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import zenoh
-from pydantic import field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from orthosis_services.bus.settings_loading import load_settings
+from orthosis_services.bus.device_settings import split_comma_list
+from orthosis_services.bus.service_settings import (
+    add_settings_arguments,
+    cli_flag,
+    settings_from_args,
+)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+BUS_ENV_PREFIX = "ORTHOSIS_ZENOH_"
 ZenohMode = Literal["client", "peer", "router"]
 
 _ENDPOINT = re.compile(r"^[a-z0-9]+/\S+$")
-# argparse destination -> BusSettings field; prefixed so they never collide with a service's own.
-_ARGUMENT_FIELDS = {
-    "zenoh_mode": "mode",
-    "zenoh_connect": "connect",
-    "zenoh_listen": "listen",
-    "zenoh_multicast_scouting": "multicast_scouting",
-    "zenoh_config_file": "config_file",
-}
+# Flag destinations are prefixed so that they never collide with a service's own settings.
+_DEST_PREFIX = "zenoh_"
 
 
 class BusSettings(BaseSettings):
@@ -39,22 +39,33 @@ class BusSettings(BaseSettings):
     ``ORTHOSIS_ZENOH_CONNECT`` / ``ORTHOSIS_ZENOH_LISTEN`` (comma-separated endpoints),
     ``ORTHOSIS_ZENOH_MULTICAST_SCOUTING``, ``ORTHOSIS_ZENOH_CONFIG_FILE``."""
 
-    model_config = SettingsConfigDict(env_prefix="ORTHOSIS_ZENOH_", extra="ignore", frozen=True)
+    model_config = SettingsConfigDict(env_prefix=BUS_ENV_PREFIX, extra="ignore", frozen=True)
 
-    mode: ZenohMode = "client"
+    mode: ZenohMode = Field("client", description="Zenoh session mode")
     # None means "the default for the mode": a client or peer joins the local router, a router
     # connects nowhere (it would otherwise dial its own default listening port).
-    connect: Annotated[list[str] | None, NoDecode] = None
-    listen: Annotated[list[str], NoDecode] = []
-    multicast_scouting: bool = False
-    config_file: Path | None = None
+    connect: Annotated[list[str] | None, NoDecode] = Field(
+        None,
+        description=f"endpoint to connect to; without one a client or peer connects to "
+        f"{DEFAULT_ENDPOINT}, a router nowhere",
+        json_schema_extra=cli_flag(metavar="ENDPOINT"),
+    )
+    listen: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="endpoint to listen on (peer or router mode)",
+        json_schema_extra=cli_flag(metavar="ENDPOINT"),
+    )
+    multicast_scouting: bool = Field(False, description="enable multicast scouting")
+    config_file: Path | None = Field(
+        None,
+        description="Zenoh JSON5 config file used as the base (TLS, ACL, ...)",
+        json_schema_extra=cli_flag("--zenoh-config", metavar="FILE"),
+    )
 
     @field_validator("connect", "listen", mode="before")
     @classmethod
     def _split_endpoints(cls, value: Any) -> Any:
-        if isinstance(value, str):
-            return [part.strip() for part in value.split(",") if part.strip()]
-        return value
+        return split_comma_list(value)
 
     @field_validator("connect", "listen")
     @classmethod
@@ -80,57 +91,14 @@ class BusSettings(BaseSettings):
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``--connect``, ``--listen``, ``--mode``, ``--zenoh-config`` and
     ``--multicast-scouting``; absent arguments fall back to environment and defaults."""
-    group = parser.add_argument_group("zenoh")
-    group.add_argument(
-        "--connect",
-        dest="zenoh_connect",
-        action="append",
-        metavar="ENDPOINT",
-        default=argparse.SUPPRESS,
-        help=f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT}; none for a router)",
-    )
-    group.add_argument(
-        "--listen",
-        dest="zenoh_listen",
-        action="append",
-        metavar="ENDPOINT",
-        default=argparse.SUPPRESS,
-        help="endpoint to listen on, repeatable (peer or router mode)",
-    )
-    group.add_argument(
-        "--mode",
-        dest="zenoh_mode",
-        choices=["client", "peer", "router"],
-        default=argparse.SUPPRESS,
-        help="Zenoh session mode (default client)",
-    )
-    group.add_argument(
-        "--zenoh-config",
-        dest="zenoh_config_file",
-        type=Path,
-        metavar="FILE",
-        default=argparse.SUPPRESS,
-        help="Zenoh JSON5 config file used as the base (TLS, ACL, ...)",
-    )
-    group.add_argument(
-        "--multicast-scouting",
-        dest="zenoh_multicast_scouting",
-        action=argparse.BooleanOptionalAction,
-        default=argparse.SUPPRESS,
-        help="enable multicast scouting (off by default)",
-    )
+    add_settings_arguments(parser, BusSettings, dest_prefix=_DEST_PREFIX, group="zenoh")
 
 
 def bus_settings_from_args(args: argparse.Namespace) -> BusSettings:
     """Bus settings from parsed ``add_bus_arguments`` arguments, the environment and the
     ``--settings-file`` if given; raises ``ValueError`` (pydantic's ``ValidationError``, or
     ``UnknownSettingError`` for a misspelt ``ORTHOSIS_ZENOH_*`` name)."""
-    given = {
-        field: getattr(args, dest)
-        for dest, field in _ARGUMENT_FIELDS.items()
-        if hasattr(args, dest)
-    }
-    return load_settings(BusSettings, given, getattr(args, "settings_file", None))
+    return settings_from_args(BusSettings, args, dest_prefix=_DEST_PREFIX)
 
 
 def make_zenoh_config(settings: BusSettings) -> zenoh.Config:

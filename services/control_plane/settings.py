@@ -4,47 +4,67 @@ variables, a ``--settings-file`` (dotenv), then these defaults."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 from pydantic import AfterValidator, BeforeValidator, Field
-from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+from pydantic_settings import NoDecode, SettingsConfigDict
 
 from orthosis_services.bus.device_settings import check_devices, split_comma_list
+from orthosis_services.bus.service_settings import ServiceSettings, cli_flag, environment_only
+
+CommaList = Annotated[list[str], NoDecode, BeforeValidator(split_comma_list)]
 
 
-class ControlPlaneSettings(BaseSettings):
-    model_config = SettingsConfigDict(
-        # "ignore": a shared settings file holds other services' settings too; misspelt
-        # ORTHOSIS_CONTROL_PLANE_* names are refused by bus.settings_from_args.
-        env_prefix="ORTHOSIS_CONTROL_PLANE_",
-        extra="ignore",
-        frozen=True,
+class ControlPlaneSettings(ServiceSettings):
+    model_config = SettingsConfigDict(env_prefix="ORTHOSIS_CONTROL_PLANE_")
+
+    host: str = Field(
+        "127.0.0.1",
+        description="address to bind; loopback unless deliberately",
+        json_schema_extra=cli_flag(metavar="ADDRESS"),
     )
-
-    host: str = Field("127.0.0.1", description="address to bind; loopback unless deliberately")
-    port: int = Field(8000, ge=0, le=65535, description="HTTP port (0: any free port)")
+    port: int = Field(
+        8000, ge=0, le=65535, description="HTTP port (0: any free port)",
+        json_schema_extra=cli_flag(metavar="PORT"),
+    )  # fmt: skip
     database: Path = Field(
-        Path("control-plane.sqlite3"), description="SQLite file: config, snapshots, audit log"
+        Path("control-plane.sqlite3"),
+        description="SQLite file of config, snapshots and audit log",
+        json_schema_extra=cli_flag(metavar="FILE"),
     )
     tokens_file: Path | None = Field(
-        None, description="file of 'role name token' lines (role: therapist or monitor)"
+        None,
+        description="'role name token' per line (role: therapist or monitor)",
+        json_schema_extra=cli_flag(metavar="FILE"),
     )
-    # Secrets from the environment: "role:name:token" entries, comma-separated.
-    tokens: Annotated[list[str], NoDecode, BeforeValidator(split_comma_list)] = []
+    # Secrets, never on a command line that every user of the machine can read.
+    tokens: CommaList = Field(
+        default_factory=list,
+        description="'role:name:token' entries, comma-separated",
+        json_schema_extra=environment_only(),
+    )
     development: bool = Field(
-        False, description="allow placeholder or missing tokens (never in a clinic)"
+        False,
+        description="accept weak or missing tokens (a therapist token is generated if none); "
+        "never in a clinic",
     )
-    devices: Annotated[
-        list[str], NoDecode, BeforeValidator(split_comma_list), AfterValidator(check_devices)
-    ] = Field(default_factory=list, description="devices known even before they are seen")
-    cors_origins: Annotated[list[str], NoDecode, BeforeValidator(split_comma_list)] = Field(
-        default_factory=list, description="origins allowed by CORS (none: CORS off)"
+    devices: Annotated[CommaList, AfterValidator(check_devices)] = Field(
+        default_factory=list,
+        description="device known before it is seen on the bus",
+        json_schema_extra=cli_flag("--device", metavar="ID"),
+    )
+    cors_origins: CommaList = Field(
+        default_factory=list,
+        description="origin allowed by CORS (none: CORS off)",
+        json_schema_extra=cli_flag("--cors-origin", metavar="ORIGIN"),
     )
     ack_timeout_s: float = Field(
-        5.0, gt=0.0, le=120.0, description="longest wait for the pipeline to confirm a change"
+        5.0, gt=0.0, le=120.0, description="longest wait for inference to confirm a change"
     )
     snapshot_every_updates: int = Field(
         0, ge=0, description="automatic snapshot every N oracle updates of a device (0: off)"
     )
-    rate_window_s: float = Field(2.0, gt=0.0, le=60.0, description="window of message rates")
-    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+    rate_window_s: float = Field(
+        2.0, gt=0.0, le=60.0, description="window of the message rates in the device status",
+        json_schema_extra=environment_only(),
+    )  # fmt: skip

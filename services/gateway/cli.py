@@ -1,19 +1,14 @@
-"""Command line of the gateway, e.g. ``orthosis-gateway --device d1 --source simulated``;
-sources are opened (a CSV validated, a port configured) before the session is."""
+"""The gateway: bring devices' sensors onto the bus, simulated, replayed from a lab CSV log or
+read from a serial port."""
 
 from __future__ import annotations
 
 import argparse
 import logging
 import signal
-from pathlib import Path
 
 from orthosis.errors import OrthosisError
-from orthosis_services.bus import (
-    add_service_arguments,
-    parse_service_settings,
-    run_service,
-)
+from orthosis_services.bus import parse_service_settings, run_service, service_parser
 from orthosis_services.gateway.csv_source import CsvSource
 from orthosis_services.gateway.serial_source import SerialLineSource, open_serial_port
 from orthosis_services.gateway.service import SERVICE, Gateway
@@ -25,67 +20,7 @@ logger = logging.getLogger(__name__)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    # SUPPRESS: only arguments actually given override the environment and the settings file.
-    parser = argparse.ArgumentParser(
-        prog="orthosis-gateway",
-        description="Bring devices' sensors onto the bus: simulated, CSV replay or serial.",
-        argument_default=argparse.SUPPRESS,
-    )
-    parser.add_argument(
-        "--device", dest="devices", action="append", metavar="ID",
-        help="device to serve, repeatable (env ORTHOSIS_GATEWAY_DEVICES=d1,d2)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--source", choices=["simulated", "csv", "serial"], help="where samples come from"
-    )
-    simulated = parser.add_argument_group("simulated source")
-    simulated.add_argument("--seed", type=int, help="subject seed of the first device (0)")
-    simulated.add_argument("--script", choices=["free", "abbreviated"], help="(free)")
-    simulated.add_argument(
-        "--follow-cues", action=argparse.BooleanOptionalAction,
-        help="free script: the subject follows the calibration cues published on the bus",
-    )  # fmt: skip
-    simulated.add_argument("--emg-kind", choices=["envelope", "raw"], help="(envelope)")
-    simulated.add_argument(
-        "--duration-s", type=float, metavar="S",
-        help="sensor time to stream (free: endless; abbreviated: the protocol's length)",
-    )  # fmt: skip
-    recorded = parser.add_argument_group("csv source")
-    recorded.add_argument(
-        "--recording", dest="recordings", action="append", type=Path, metavar="FILE",
-        help="lab CSV log, one per device or one for all, repeatable",
-    )  # fmt: skip
-    serial = parser.add_argument_group("serial source")
-    serial.add_argument(
-        "--port", dest="ports", action="append", metavar="PATH",
-        help="serial device (or pty, or capture file), one per device, repeatable",
-    )  # fmt: skip
-    serial.add_argument("--baud", type=int, help="serial speed (115200)")
-    pacing = parser.add_argument_group("pacing")
-    pacing.add_argument("--pacing", choices=["realtime", "asap", "lockstep"], help="(realtime)")
-    pacing.add_argument("--speed", type=float, help="realtime pacing: replay speed factor (1)")
-    pacing.add_argument(
-        "--lockstep-timeout-s", type=float, metavar="S",
-        help="lockstep: how long to wait for a tick's motor command (10)",
-    )  # fmt: skip
-    pacing.add_argument(
-        "--lockstep-window", type=int, metavar="TICKS",
-        help="lockstep: ticks in flight without a motor command yet (1; still exact above)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--linger", action=argparse.BooleanOptionalAction,
-        help="stay (and stay present) after a finite source ends, until SIGTERM (off: exit 0)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--wait-for", dest="wait_for", action="append", metavar="SERVICE",
-        help="await the liveliness token of SERVICE for every device before streaming",
-    )  # fmt: skip
-    parser.add_argument(
-        "--event-interval-s", type=float, metavar="S",
-        help="minimum interval between rejection events of one kind (1)",
-    )  # fmt: skip
-    add_service_arguments(parser)
-    return parser
+    return service_parser(GatewaySettings, SERVICE, __doc__)
 
 
 def open_sources(settings: GatewaySettings) -> dict[str, SensorSource]:
@@ -125,8 +60,7 @@ def close_sources(sources: dict[str, SensorSource]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    settings, bus = parse_service_settings(parser, argv, GatewaySettings)
+    settings, bus = parse_service_settings(build_parser(), argv, GatewaySettings)
     try:
         sources = open_sources(settings)
     except (OrthosisError, OSError) as error:

@@ -7,63 +7,90 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
-from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+from pydantic_settings import NoDecode, SettingsConfigDict
 
-from orthosis_services.bus.device_settings import check_devices, split_comma_list
+from orthosis_services.bus.device_settings import split_comma_list
+from orthosis_services.bus.service_settings import DeviceServiceSettings, cli_flag
 
 SourceKind = Literal["simulated", "csv", "serial"]
 Pacing = Literal["realtime", "asap", "lockstep"]
 
+_SIMULATED = cli_flag(group="simulated source")
+_PACING = cli_flag(group="pacing")
 
-class GatewaySettings(BaseSettings):
-    model_config = SettingsConfigDict(
-        # "ignore": one settings file may hold every service's settings; misspelt
-        # ORTHOSIS_GATEWAY_* names are refused by bus.settings_from_args.
-        env_prefix="ORTHOSIS_GATEWAY_",
-        extra="ignore",
-        frozen=True,
+
+class GatewaySettings(DeviceServiceSettings):
+    model_config = SettingsConfigDict(env_prefix="ORTHOSIS_GATEWAY_")
+
+    source: SourceKind = Field("simulated", description="where samples come from")
+    seed: int = Field(
+        0, ge=0, description="subject seed of the first device (device i: seed + i)",
+        json_schema_extra=cli_flag(metavar="SEED", group="simulated source"),
+    )  # fmt: skip
+    script: Literal["free", "abbreviated"] = Field(
+        "free", description="what the simulated subject does", json_schema_extra=_SIMULATED
     )
-
-    devices: Annotated[list[str], NoDecode, Field(min_length=1)]
-    source: SourceKind = "simulated"
-    seed: int = Field(0, ge=0, description="simulated: device i is subject seed + i")
-    script: Literal["free", "abbreviated"] = "free"
     follow_cues: bool = Field(
-        False, description="simulated, free script: follow the calibration cues on the bus"
+        False,
+        description="free script: the subject follows the calibration cues published on the bus",
+        json_schema_extra=_SIMULATED,
     )
-    emg_kind: Literal["envelope", "raw"] = "envelope"
+    emg_kind: Literal["envelope", "raw"] = Field(
+        "envelope", description="EMG the simulated armband sends", json_schema_extra=_SIMULATED
+    )
     duration_s: float | None = Field(
-        None, gt=0.0, description="simulated: stop after this much sensor time"
-    )
+        None, gt=0.0,
+        description="sensor time to stream (without: the free script is endless, the "
+        "abbreviated one the protocol's length)",
+        json_schema_extra=_SIMULATED,
+    )  # fmt: skip
     recordings: Annotated[list[Path], NoDecode] = Field(
-        default_factory=list, description="csv: one per device, or one for all"
+        default_factory=list,
+        description="lab CSV log, one per device or one for all",
+        json_schema_extra=cli_flag("--recording", metavar="FILE", group="csv source"),
     )
     ports: Annotated[list[str], NoDecode] = Field(
-        default_factory=list, description="serial: one port per device"
+        default_factory=list,
+        description="serial device (or pty, or capture file), one per device",
+        json_schema_extra=cli_flag("--port", metavar="PATH", group="serial source"),
     )
-    baud: int = Field(115_200, gt=0)
-    pacing: Pacing = "realtime"
-    speed: float = Field(1.0, gt=0.0, le=1_000.0, description="realtime pacing: sensor s per s")
-    lockstep_timeout_s: float = Field(10.0, gt=0.0)
+    baud: int = Field(
+        115_200, gt=0, description="serial speed",
+        json_schema_extra=cli_flag(metavar="BAUD", group="serial source"),
+    )  # fmt: skip
+    pacing: Pacing = Field(
+        "realtime", description="when samples are published", json_schema_extra=_PACING
+    )
+    speed: float = Field(
+        1.0, gt=0.0, le=1_000.0, description="realtime pacing: replay speed factor",
+        json_schema_extra=cli_flag(metavar="FACTOR", group="pacing"),
+    )  # fmt: skip
+    lockstep_timeout_s: float = Field(
+        10.0, gt=0.0, description="lockstep: how long to wait for a tick's motor command",
+        json_schema_extra=_PACING,
+    )  # fmt: skip
     # Ticks in flight in lockstep (see pacing.py for why more than one is still exact); 1 is
     # the strict handshake, ~32 keeps every process busy without filling any queue.
-    lockstep_window: int = Field(1, ge=1, le=1024)
-    linger: bool = Field(False, description="keep running (and present) after a source ends")
-    wait_for: Annotated[list[str], NoDecode] = Field(
-        default_factory=list, description="services whose presence to await before streaming"
+    lockstep_window: int = Field(
+        1, ge=1, le=1024,
+        description="lockstep: ticks in flight without a motor command yet (more is still exact)",
+        json_schema_extra=cli_flag(metavar="TICKS", group="pacing"),
+    )  # fmt: skip
+    linger: bool = Field(
+        False,
+        description="stay (and stay present) after a finite source ends, until SIGTERM, "
+        "instead of exiting 0",
     )
-    event_interval_s: float = Field(1.0, gt=0.0)
-    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+    wait_for: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="await the liveliness token of SERVICE for every device before streaming",
+        json_schema_extra=cli_flag(metavar="SERVICE"),
+    )
 
-    @field_validator("devices", "recordings", "ports", "wait_for", mode="before")
+    @field_validator("recordings", "ports", "wait_for", mode="before")
     @classmethod
     def _split_lists(cls, value: Any) -> Any:
         return split_comma_list(value)
-
-    @field_validator("devices")
-    @classmethod
-    def _check_devices(cls, value: list[str]) -> list[str]:
-        return check_devices(value)
 
     @model_validator(mode="after")
     def _source_inputs(self) -> GatewaySettings:

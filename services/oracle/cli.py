@@ -1,23 +1,19 @@
-"""Command line of the oracle / updater service:
-``python -m orthosis_services.oracle --device d1 --model model.json``."""
+"""The oracle (updater) service: run the disagreement oracle on each tick's learner outputs,
+update the learners when the pool is full and announce each new model version."""
 
 from __future__ import annotations
 
 import argparse
 
-from orthosis_services.bus.model_service_cli import model_service_parser, run_model_service
+from orthosis_services.bus.model_service_cli import run_model_service
+from orthosis_services.bus.service_runtime import service_parser
 from orthosis_services.oracle.device_oracle import SERVICE
 from orthosis_services.oracle.service import OracleService
 from orthosis_services.oracle.settings import OracleServiceSettings
 
 
 def build_parser() -> argparse.ArgumentParser:
-    return model_service_parser(
-        "orthosis-oracle",
-        "Run the disagreement oracle on each tick's learner outputs, update the learners "
-        "when the pool is full and announce each new model version.",
-        "ORTHOSIS_ORACLE_",
-    )
+    return service_parser(OracleServiceSettings, SERVICE, __doc__)
 
 
 def main(argv: list[str] | None = None) -> int:

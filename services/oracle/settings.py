@@ -9,4 +9,4 @@ from orthosis_services.bus.model_service_cli import ModelServiceSettings
 
 
 class OracleServiceSettings(ModelServiceSettings):
-    model_config = SettingsConfigDict(env_prefix="ORTHOSIS_ORACLE_", extra="ignore", frozen=True)
+    model_config = SettingsConfigDict(env_prefix="ORTHOSIS_ORACLE_")

@@ -7,49 +7,78 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
-from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+from pydantic_settings import NoDecode, SettingsConfigDict
 
 from orthosis.wire import keys
-from orthosis_services.bus.device_settings import DeviceIds, split_comma_list
+from orthosis_services.bus.device_settings import split_comma_list
+from orthosis_services.bus.service_settings import (
+    DeviceServiceSettings,
+    cli_flag,
+    environment_only,
+)
 
 Compression = Literal["zstd", "lz4", "none"]
 
 
-class RecorderSettings(BaseSettings):
-    model_config = SettingsConfigDict(
-        # "ignore": a shared settings file holds other services' settings too; misspelt
-        # ORTHOSIS_RECORDER_* names are refused by bus.settings_from_args.
-        env_prefix="ORTHOSIS_RECORDER_",
-        extra="ignore",
-        frozen=True,
-    )
+class RecorderSettings(DeviceServiceSettings):
+    model_config = SettingsConfigDict(env_prefix="ORTHOSIS_RECORDER_")
 
-    devices: DeviceIds
-    # A filter instead of everything of the devices, e.g. "orthosis/d1/sensors/**"; the
-    # devices still name the presence tokens and the file.
-    key_expressions: Annotated[list[str], NoDecode] = Field(default_factory=list)
-    output: Path | None = Field(None, description="the MCAP file to write (never overwritten)")
+    # The devices still name the presence tokens and the file when a filter is given.
+    key_expressions: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="record only this (e.g. orthosis/d1/sensors/**); none: everything of the "
+        "devices",
+        json_schema_extra=cli_flag("--key-expression", metavar="KEYEXPR"),
+    )
+    output: Path | None = Field(
+        None,
+        description="the MCAP file to write (never overwritten)",
+        json_schema_extra=cli_flag(metavar="FILE", exclusive="destination"),
+    )
     directory: Path | None = Field(
-        None, description="write <devices>_<UTC time>.mcap into this directory instead"
+        None,
+        description="write <devices>_<UTC time>.mcap into DIR (created if missing)",
+        json_schema_extra=cli_flag(metavar="DIR", exclusive="destination"),
     )
     # 64 KiB of uncompressed records is about 0.4 s of one device's traffic: a SIGKILL loses
     # at most the open chunk (design.md measured 1.9 s at 100 Hz of one topic).
-    chunk_size_bytes: int = Field(64 * 1024, ge=1024, le=64 * 1024 * 1024)
+    chunk_size_bytes: int = Field(
+        64 * 1024,
+        ge=1024,
+        le=64 * 1024 * 1024,
+        description="close a compressed chunk after N bytes of records: a crash loses one chunk",
+    )
     # Bounds the loss when traffic is sparse too: the open chunk is closed and handed to the
     # OS at least this often.
-    flush_interval_s: float = Field(1.0, gt=0.0, le=60.0)
-    compression: Compression = "zstd"
+    flush_interval_s: float = Field(
+        1.0,
+        gt=0.0,
+        le=60.0,
+        description="close the open chunk and flush the file at least this often",
+    )
+    compression: Compression = Field("zstd", description="chunk compression")
     # Rotation: a new, separately finished file once the current one is this big or old.
-    rotate_size_bytes: int | None = Field(None, ge=64 * 1024)
-    rotate_duration_s: float | None = Field(None, gt=0.0)
+    rotate_size_bytes: int | None = Field(
+        None,
+        ge=64 * 1024,
+        description="start a new file (<name>.part002.mcap, ...) once the current one holds "
+        "N bytes",
+    )
+    rotate_duration_s: float | None = Field(
+        None, gt=0.0, description="start a new file once the current one is S seconds old"
+    )
     queue_capacity: int = Field(
-        16_384, ge=16, description="messages buffered between reception and the writer"
+        16_384,
+        ge=16,
+        description="messages buffered between reception and the writer; beyond, drops",
     )
-    max_payload_bytes: int = Field(4 * 1024 * 1024, ge=1024)
-    event_interval_s: float = Field(
-        1.0, gt=0.0, description="at most one rejection/drop event per device, topic and reason"
+    # A guard against a runaway publisher, not a knob of a recording session.
+    max_payload_bytes: int = Field(
+        4 * 1024 * 1024,
+        ge=1024,
+        description="largest message payload recorded",
+        json_schema_extra=environment_only(),
     )
-    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
 
     @field_validator("key_expressions", mode="before")
     @classmethod

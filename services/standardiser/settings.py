@@ -7,38 +7,36 @@ from pathlib import Path
 from typing import Literal
 
 from pydantic import Field
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import SettingsConfigDict
 
 from orthosis.features.feature_stage import DEFAULT_ENVELOPE_WINDOW_SAMPLES
-from orthosis_services.bus.device_settings import DeviceIds
+from orthosis_services.bus.service_settings import StreamServiceSettings, cli_flag
 
 
-class StandardiserSettings(BaseSettings):
-    model_config = SettingsConfigDict(
-        # "ignore": one settings file may hold every service's settings; misspelt
-        # ORTHOSIS_STANDARDISER_* names are refused by bus.settings_from_args.
-        env_prefix="ORTHOSIS_STANDARDISER_",
-        extra="ignore",
-        frozen=True,
+class StandardiserSettings(StreamServiceSettings):
+    model_config = SettingsConfigDict(env_prefix="ORTHOSIS_STANDARDISER_")
+
+    model: Path = Field(
+        description="model file (orthosis train -o); later ones come announced on keys.model",
+        json_schema_extra=cli_flag(metavar="PATH"),
     )
-
-    devices: DeviceIds
-    model: Path = Field(description="model file (orthosis train -o); later ones come announced")
     emg_kind: Literal["auto", "envelope", "raw"] = Field(
-        "auto", description="auto: the kind of the device's first EMG sample"
+        "auto", description="EMG kind expected (auto: the kind of the device's first EMG sample)"
     )
     envelope_window_samples: int = Field(
-        DEFAULT_ENVELOPE_WINDOW_SAMPLES, ge=1, le=100_000, description="raw EMG envelope window"
+        DEFAULT_ENVELOPE_WINDOW_SAMPLES,
+        ge=1,
+        le=100_000,
+        description="raw EMG: samples (at 200 Hz) in the mean-absolute-value envelope",
     )
     max_time_jump_s: float = Field(
         10.0, gt=0.0, description="reject samples this far ahead of the device's newest"
     )
     alignment_lateness_ms: float = Field(
-        100.0, gt=0.0, description="sensor time a silent modality may hold the others back"
+        100.0,
+        gt=0.0,
+        description="how much sensor time a silent modality may hold the others back",
     )
-    query_model: bool = Field(True, description="ask keys.model for the current model at start")
-    event_interval_s: float = Field(1.0, gt=0.0)
-    resync_after_s: float = Field(
-        1.0, gt=0.0, description="silence after which a stream may restart its numbering"
+    query_model: bool = Field(
+        True, description="query keys.model for the current model at start-up"
     )
-    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
