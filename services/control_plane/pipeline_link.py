@@ -138,11 +138,6 @@ class PipelineLink:
             thread.join(5.0)
 
     @property
-    def rejected_acknowledgements(self) -> int:
-        """How many acknowledgements were malformed or misaddressed (and ignored)."""
-        return self._ack_reporter.counter.total()
-
-    @property
     def stopping(self) -> bool:
         return self._stop.is_set()
 
