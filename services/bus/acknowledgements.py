@@ -30,8 +30,8 @@ logger = logging.getLogger(__name__)
 
 def document_fingerprint(document: dict[str, Any]) -> str:
     """SHA-256 of a model document's canonical JSON, as ``model_fingerprint`` computes it for
-    a loaded model: a rejected announcement, whose model may not even load,
-    is named by the same fingerprint its deployer computed."""
+    a loaded model: a rejected announcement, whose model may not even load, is named by the
+    same fingerprint its deployer computed."""
     canonical = json.dumps(document, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(canonical.encode()).hexdigest()
 

@@ -15,8 +15,8 @@ BLOCK a slow subscriber stalls the publisher):
 * Events are best effort at the lowest priority: they must never compete with control.
 * Acknowledgements (a service's answer to a config or model) are reliable and use BLOCK at
   the priority of the state they answer: a deployer waits for exactly one, so losing it turns
-  a success into a timeout. They are as rare as configs and models (one per one received),
-  so even inference's worker, which sends them between ticks, waits at most rarely.
+  a success into a timeout. They are as rare as the configs and models they answer (one
+  each), so inference's worker, which sends them between ticks, seldom if ever waits.
 
 Every class is ``Reliability.RELIABLE`` (retransmitted on a lossy link); what differs is what
 happens when a queue is full. ``publish`` (a session put) is always reliable too.

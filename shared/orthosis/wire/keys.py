@@ -4,8 +4,7 @@ The core builds key strings only; it never touches Zenoh. Layout:
 ``orthosis/<device>/sensors/<modality>``, ``.../features``, ``.../learners``, ``.../intent``,
 ``.../motor/command``, ``.../motor/state``, ``.../label``, ``.../model``, ``.../config``,
 ``.../override``, ``.../events``, ``.../ack`` (acknowledgements of config and model),
-``.../oracle/status``; presence as liveliness tokens
-under ``orthosis/<device>/alive/``.
+``.../oracle/status``; presence as liveliness tokens under ``orthosis/<device>/alive/``.
 """
 
 from __future__ import annotations
