@@ -9,8 +9,8 @@ from collections.abc import Callable
 
 from orthosis.algorithm.algorithm_config import OracleSettings, Thresholds
 from orthosis.errors import InvalidInputError
+from orthosis.model.model_lineage import model_of
 from orthosis.wire.messages import DeviceConfig
-from orthosis_services.bus.model_source import model_of
 from orthosis_services.control_plane.api_models import ConfigApplied, ConfigView
 from orthosis_services.control_plane.auth import Principal
 from orthosis_services.control_plane.errors import (

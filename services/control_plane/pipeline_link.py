@@ -15,6 +15,7 @@ import zenoh
 
 from orthosis.errors import InvalidInputError
 from orthosis.model.model_file import Model
+from orthosis.model.model_lineage import announcement_of, model_fingerprint
 from orthosis.wire import keys
 from orthosis.wire.messages import (
     DeviceConfig,
@@ -35,11 +36,7 @@ from orthosis_services.bus import (
 )
 from orthosis_services.bus.channel_pump import ChannelPump
 from orthosis_services.bus.entities import undeclare_quietly
-from orthosis_services.bus.model_source import (
-    announcement_of,
-    fetch_announcements,
-    model_fingerprint,
-)
+from orthosis_services.bus.model_follower import fetch_announcements
 from orthosis_services.control_plane.api_models import StreamItem
 from orthosis_services.control_plane.device_status import DeviceStatusBoard, intent_name
 from orthosis_services.control_plane.errors import (
@@ -112,7 +109,7 @@ class PipelineLink:
         self._expectations: set[Expectation] = set()
         self._model_listeners: list[ModelListener] = []
         self._threads: list[threading.Thread] = []
-        self._presence: ChannelPump | None = None
+        self._presence: ChannelPump[zenoh.Sample] | None = None
         self._queryable: zenoh.Queryable[zenoh.Handler[zenoh.Query]] | None = None
 
     # --- life ---------------------------------------------------------------------------------

@@ -12,8 +12,8 @@ import numpy as np
 from orthosis.errors import InvalidInputError
 from orthosis.intents import Intent
 from orthosis.model.model_file import Model
+from orthosis.model.model_lineage import incompatibility, model_of
 from orthosis.wire.messages import ModelAnnouncement
-from orthosis_services.bus.model_source import incompatibility, model_of
 from orthosis_services.control_plane.api_models import (
     ClassDrift,
     RestoreResult,

@@ -6,37 +6,30 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections import deque
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import zenoh
 
 from orthosis.algorithm.algorithm_config import AlgorithmConfig
 from orthosis.algorithm.armband_alignment import AlignmentModel, shift_emg
 from orthosis.algorithm.streaming import InferenceState
 from orthosis.model.model_file import Model
+from orthosis.model.model_lineage import ModelSwitch, decide, model_fingerprint
 from orthosis.wire import keys
 from orthosis.wire.messages import (
     DeviceConfig,
-    Event,
     FeatureVector,
     IntentMessage,
     LearnerOutputs,
     ModelAnnouncement,
     OracleStatus,
-    Severity,
 )
-from orthosis_services.bus import Delivery, InputRejectedError, Received, TypedPublisher
-from orthosis_services.bus.model_source import (
-    ModelQueryable,
-    ModelSwitch,
-    announcement_of,
-    model_fingerprint,
-    model_switch,
-)
+from orthosis_services.bus import InputRejectedError, Precedence, Received
+from orthosis_services.bus.device_runner import DeviceContext
+from orthosis_services.bus.model_follower import Origin, switch_of
+from orthosis_services.bus.publisher import Delivery, TypedPublisher
+from orthosis_services.bus.served_model import ServedModel, is_newer_config, loaded_text
 from orthosis_services.inference.oracle_barrier import OracleBarrier, Verdict
 
 logger = logging.getLogger(__name__)
@@ -59,14 +52,15 @@ class DeviceInference:
 
     def __init__(
         self,
-        session: zenoh.Session,
+        context: DeviceContext,
         device: str,
         model: Model,
         barrier: OracleBarrier,
-        publish_event: Callable[[Event], None],
+        *,
+        query_config: bool,
     ) -> None:
+        session, inbox = context.session, context.inbox
         self.device = device
-        self.model = model
         self.config: DeviceConfig | None = None
         self.algorithm = effective_algorithm(model, None)
         self.state = InferenceState(model.ensemble, self.algorithm)
@@ -75,24 +69,53 @@ class DeviceInference:
         self.alignment: AlignmentModel | None = model.alignment
         self.barrier = barrier
         self.pending: deque[FeatureVector] = deque()
-        self.wants_model = False  # the worker starts a model query when set
-        self._publish_event = publish_event
+        self.events = context.events(device)
         self._learners = TypedPublisher(
             session, keys.learners(device), LearnerOutputs, Delivery.DATA_STREAM
         )
         self._intents = TypedPublisher(
             session, keys.intent(device), IntentMessage, Delivery.CONTROL_STREAM
         )
-        self._queryable = ModelQueryable(session, device, announcement_of(model, device))
+        self._served = ServedModel(session, device, model)
+        self.follower = context.follow_model(device, self.on_model)
+        # Config and oracle status before features when input queues up: they apply from
+        # the next tick on.
+        urgent = Precedence.URGENT
+        configs = inbox.subscribe(
+            keys.config(device), DeviceConfig, self.on_config, precedence=urgent
+        )
+        inbox.subscribe(keys.oracle_status(device), OracleStatus, self.on_status, precedence=urgent)
+        inbox.subscribe(keys.features(device), FeatureVector, self.on_features)
+        if query_config:
+            context.query_config(device, configs)
+
+    @property
+    def model(self) -> Model:
+        return self._served.model
 
     @property
     def config_version(self) -> int:
         return 0 if self.config is None else self.config.config_version
 
     def close(self) -> None:
-        self._queryable.close()
+        self._served.close()
         self._learners.close()
         self._intents.close()
+
+    def resume(self, *, attempts: int) -> None:
+        """Prefer the newest compatible model another service announces over the file's."""
+        newest = self.follower.resume(self.model, attempts=attempts)
+        if newest is not None:
+            self.switch_to(*newest)
+        model = self.model
+        self.events.event(
+            "model_loaded",
+            "info",
+            loaded_text(model.version, resumed=newest is not None),
+            model_version=model.version,
+            source="queryable" if newest is not None else "file",
+            adapt=model.document.algorithm.adapt,
+        )
 
     # --- handlers (worker thread) -----------------------------------------------------------
 
@@ -121,14 +144,14 @@ class DeviceInference:
     def on_status(self, received: Received[OracleStatus]) -> None:
         self.barrier.status(received.message.seq, received.message.model_version)
 
-    def on_model(self, received: Received[ModelAnnouncement]) -> None:
+    def on_model(self, received: Received[ModelAnnouncement], _origin: Origin) -> None:
         announcement = received.message
-        switch = model_switch(self.model, announcement)
+        switch = switch_of(decide(self.model, announcement))
         if switch is None:
             return  # our own version, or an older one answered by a lagging queryable
         model, recalibrated = switch.model, switch.recalibration
         self.switch_to(switch, announcement)
-        self.event(
+        self.events.event(
             "model_adopted",
             "info",
             f"model version {model.version} in force from the next tick "
@@ -146,36 +169,21 @@ class DeviceInference:
         """Adopt a newer model of the same lineage, or restart with a recalibration: a new
         ensemble on a new standardisation shares no filter history with the old one."""
         model = switch.model
-        if not switch.recalibration:
-            self.adopt(model, announcement)
-            return
-        self.model = model
         self.alignment = model.alignment
         self.algorithm = effective_algorithm(model, self.config)
-        self.state = InferenceState(model.ensemble, self.algorithm)
-        self._queryable.update(announcement)
-
-    def adopt(self, model: Model, announcement: ModelAnnouncement) -> None:
-        """Switch to a newer, compatible ``model`` between ticks (checked by the caller)."""
-        self.state.adopt(model.ensemble)
-        self.model = model
-        self.alignment = model.alignment
-        self.algorithm = effective_algorithm(model, self.config)
-        self._queryable.update(announcement)
+        if switch.recalibration:
+            self.state = InferenceState(model.ensemble, self.algorithm)
+        else:
+            self.state.adopt(model.ensemble)
+        self._served.replace(model, announcement)
 
     def on_config(self, received: Received[DeviceConfig]) -> None:
         config = received.message
-        if config.config_version == self.config_version:
-            return  # the same config again (a query reply and a put of it, say)
-        if config.config_version < self.config_version:
-            raise InputRejectedError(
-                "stale_config_version",
-                f"config_version {config.config_version} is older than the applied "
-                f"{self.config_version}",
-            )
+        if not is_newer_config(config, self.config_version):
+            return
         self.config = config
         self.algorithm = effective_algorithm(self.model, config)
-        self.event(
+        self.events.event(
             "config_applied",
             "info",
             f"config version {config.config_version} in force from the next tick",
@@ -233,24 +241,10 @@ class DeviceInference:
 
     def _report(self, verdict: Verdict) -> None:
         if verdict.fetch_model:
-            self.wants_model = True
-        for event in verdict.events:
-            self.event(event.kind, event.severity, event.text, **event.details)
-
-    def event(self, kind: str, severity: Severity, text: str, **details: Any) -> None:
-        log = logger.warning if severity != "info" else logger.info
-        log("%s: %s: %s", self.device, kind, text)
-        self._publish_event(
-            Event(
-                device=self.device,
-                service=SERVICE,
-                kind=kind,
-                severity=severity,
-                text=text,
-                wall_time_ns=time.time_ns(),
-                details=details,
-            )
-        )
+            # The oracle named a model version that never arrived: ask for it.
+            self.follower.query(attempts=3)
+        for notice in verdict.events:
+            self.events.publish(notice)
 
 
 def barrier_for(model: Model, *, oracle_wait_ms: float, lockstep: bool) -> OracleBarrier:

@@ -11,18 +11,9 @@ that model. In lockstep the wait has no bound; a warning is raised once it lasts
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
-from orthosis.wire.messages import Severity
-
-
-@dataclass(frozen=True)
-class BarrierEvent:
-    kind: str
-    severity: Severity
-    text: str
-    details: dict[str, Any] = field(default_factory=dict)
+from orthosis_services.bus.notice import Notice
 
 
 @dataclass(frozen=True)
@@ -31,7 +22,7 @@ class Verdict:
     that has not arrived; ask its queryable. ``events``: to publish."""
 
     proceed: bool
-    events: tuple[BarrierEvent, ...] = ()
+    events: tuple[Notice, ...] = ()
     fetch_model: bool = False
 
 
@@ -93,7 +84,7 @@ class OracleBarrier:
             return self._waiting_since_ns + self.wait_ns
         return None if self._warned else self._waiting_since_ns + self.warn_after_ns
 
-    def _warn(self, missing: str, waited_ns: int) -> tuple[BarrierEvent, ...]:
+    def _warn(self, missing: str, waited_ns: int) -> tuple[Notice, ...]:
         if self._warned:
             return ()
         self._warned = True
@@ -108,7 +99,7 @@ class OracleBarrier:
             else "inferring on with the current model"
         )
         return (
-            BarrierEvent(
+            Notice(
                 "oracle_wait_timeout",
                 "warning",
                 f"no {what} after {waited_ns / 1e6:.1f} ms: {action}",
@@ -116,12 +107,12 @@ class OracleBarrier:
             ),
         )
 
-    def _resumed(self) -> tuple[BarrierEvent, ...]:
+    def _resumed(self) -> tuple[Notice, ...]:
         if not self._warned:
             return ()
         self._warned = False
         return (
-            BarrierEvent(
+            Notice(
                 "oracle_resumed",
                 "info",
                 f"the oracle is in step again from tick {self._awaited_seq}",

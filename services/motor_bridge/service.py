@@ -7,23 +7,22 @@ publishes a ``MotorCommandMessage`` per processed intent and per safety action, 
 ``MotorState`` at ``state_rate_hz`` and ``Event``s. All of it runs in the thread calling
 ``serve``; devices share nothing but the session. With ``query_model`` it asks the model
 queryables for the versions they run at start-up, and again when an intent of a version not
-announced yet arrives (``ModelVersionQuery``).
+announced yet arrives; the two newest versions they report — the two a bridge accepts — are
+handed to the worker oldest first.
 """
 
 from __future__ import annotations
 
-import contextlib
-import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import zenoh
 
 from orthosis.wire import keys
 from orthosis.wire.messages import (
     CalibrationMotorCommand,
-    Event,
     FeatureVector,
     IntentMessage,
     ModelAnnouncement,
@@ -33,28 +32,19 @@ from orthosis.wire.messages import (
 )
 from orthosis_services.bus import (
     Delivery,
-    EventPublisher,
-    Inbox,
     InputRejectedError,
     Precedence,
-    Presence,
     Received,
-    RejectionReporter,
     SequenceGuard,
-    Subscription,
     TypedPublisher,
 )
-from orthosis_services.motor_bridge.model_query import ModelVersionQuery
+from orthosis_services.bus.device_runner import DeviceContext, DeviceRunner
+from orthosis_services.bus.model_follower import Origin
+from orthosis_services.motor_bridge.behaviour import Outcome
+from orthosis_services.motor_bridge.motion_limits import MotionLimits, SafetySettings
 from orthosis_services.motor_bridge.motor_driver import MotorDriver, SimulatedMotor
-from orthosis_services.motor_bridge.safety import (
-    MotionLimits,
-    MotorSafety,
-    Outcome,
-    SafetySettings,
-)
+from orthosis_services.motor_bridge.safety import MotorSafety
 from orthosis_services.motor_bridge.settings import MotorBridgeSettings
-
-logger = logging.getLogger(__name__)
 
 SERVICE = "motor_bridge"
 
@@ -62,6 +52,7 @@ SERVICE = "motor_bridge"
 STARTUP_QUERY_ATTEMPTS, STARTUP_QUERY_RETRY_S = 10, 0.5
 # While intents are held the version exists already (inference serves what it runs).
 HELD_QUERY_ATTEMPTS, HELD_QUERY_RETRY_S = 3, 0.05
+NEWEST_VERSIONS = 2  # the current and the previous version are accepted
 
 DriverFactory = Callable[[str, int], MotorDriver]
 """Makes the driver of a device, given the device id and the bridge's clock at start (ns)."""
@@ -76,20 +67,20 @@ class DeviceBridge:
 
     def __init__(
         self,
-        session: zenoh.Session,
+        context: DeviceContext,
         device: str,
         safety: MotorSafety,
         driver: MotorDriver,
-        publish_event: Callable[[Event], None],
-        reporter: RejectionReporter,
         clock_ns: Callable[[], int],
+        *,
+        query_model: bool,
     ) -> None:
+        session, inbox = context.session, context.inbox
         self.device = device
         self.safety = safety
         self.driver = driver
-        self.model_query: ModelVersionQuery | None = None  # set when the bridge may query
-        self._reporter = reporter
-        self._publish_event = publish_event
+        self._reporter = context.reporter
+        self._events = context.events(device)
         self._clock_ns = clock_ns
         self._commands = TypedPublisher(
             session, keys.motor_command(device), MotorCommandMessage, Delivery.CONTROL_STREAM
@@ -99,6 +90,25 @@ class DeviceBridge:
         )
         self._state_seq = 0
         driver.hold()  # held until the first fresh intent
+        urgent = Precedence.URGENT
+        # Override and model first when input queues up: both change what an intent means.
+        inbox.subscribe(keys.override(device), Override, self.on_override, precedence=urgent)
+        follower = context.follow_model(device, self.on_model)
+        inbox.subscribe(
+            keys.calibration_motor(device),
+            CalibrationMotorCommand,
+            self.on_calibration,
+            precedence=urgent,
+        )
+        inbox.subscribe(keys.intent(device), IntentMessage, self.on_intent)
+        inbox.subscribe(keys.features(device), FeatureVector, self.on_features)
+        self._follower = follower if query_model else None
+        if self._follower is not None:
+            self._follower.query(
+                attempts=STARTUP_QUERY_ATTEMPTS,
+                retry_interval_s=STARTUP_QUERY_RETRY_S,
+                newest=NEWEST_VERSIONS,
+            )
 
     def close(self) -> None:
         self._commands.close()
@@ -112,23 +122,25 @@ class DeviceBridge:
             # Raised, not reported here: the inbox then does not consume the intent's seq.
             raise InputRejectedError(outcome.rejection.reason, outcome.rejection.text)
         self._apply(outcome)
-        if outcome.held and self.safety.held_intents == 1 and self.model_query is not None:
+        if outcome.held and self.safety.held_intents == 1 and self._follower is not None:
             # The announcement may have been lost (a full inbox drops it): ask for the version.
-            self.model_query.start(
-                attempts=HELD_QUERY_ATTEMPTS, retry_interval_s=HELD_QUERY_RETRY_S
+            self._follower.query(
+                attempts=HELD_QUERY_ATTEMPTS,
+                retry_interval_s=HELD_QUERY_RETRY_S,
+                newest=NEWEST_VERSIONS,
             )
 
     def on_override(self, received: Received[Override]) -> None:
         self._apply(self.safety.override(received.message))
 
-    def on_model(self, received: Received[ModelAnnouncement]) -> None:
-        """An announcement on ``keys.model``."""
-        self._apply_all(self.safety.model(received.message.model_version, now_ns=self._clock_ns()))
-
-    def on_model_reply(self, received: Received[ModelAnnouncement]) -> None:
-        """A queryable's reply: what it runs, possibly older than an announcement since."""
-        version = received.message.model_version
-        self._apply_all(self.safety.model_reported(version, now_ns=self._clock_ns()))
+    def on_model(self, received: Received[ModelAnnouncement], origin: Origin) -> None:
+        """An announcement on ``keys.model``, or a queryable's reply: what it runs, possibly
+        older than an announcement since."""
+        version, now_ns = received.message.model_version, self._clock_ns()
+        if origin is Origin.ANNOUNCED:
+            self._apply_all(self.safety.model(version, now_ns=now_ns))
+        else:
+            self._apply_all(self.safety.model_reported(version, now_ns=now_ns))
 
     def on_calibration(self, received: Received[CalibrationMotorCommand]) -> None:
         """The protocol's motor command while a calibration runs (see ``safety``)."""
@@ -190,21 +202,9 @@ class DeviceBridge:
                     model_version=decision.model_version,
                 )
             )
-        for event in outcome.events:
-            log = logger.warning if event.severity != "info" else logger.info
-            log("%s: %s: %s", self.device, event.kind, event.text)
-            self._publish_event(
-                Event(
-                    device=self.device,
-                    service=SERVICE,
-                    kind=event.kind,
-                    severity=event.severity,
-                    text=event.text,
-                    wall_time_ns=time.time_ns(),
-                    sensor_time_ns=self.safety.sensor_time_ns or None,
-                    details=dict(event.details),
-                )
-            )
+        sensor_time_ns = self.safety.sensor_time_ns or None
+        for notice in outcome.events:
+            self._events.publish(replace(notice, sensor_time_ns=sensor_time_ns))
 
 
 class MotorBridge:
@@ -225,44 +225,25 @@ class MotorBridge:
         self._settings = settings
         self._driver_factory = driver_factory
         self._clock_ns = clock_ns
+        self._next_state_ns = 0  # when the next motor states are due (the service's clock)
 
     def serve(self, stop: threading.Event) -> None:
         settings = self._settings
-        publish_event = EventPublisher(self._session)
-        reporter = RejectionReporter(
-            SERVICE, publish_event, min_interval_s=settings.event_interval_s
-        )
-        with contextlib.ExitStack() as stack:
-            inbox = stack.enter_context(
-                Inbox(
-                    self._session,
-                    reporter,
-                    sequence=SequenceGuard(resync_after_s=settings.resync_after_s),
-                )
-            )
-            bridges = [
-                self._device_bridge(device, publish_event, reporter) for device in settings.devices
-            ]
-            for bridge in bridges:
-                stack.callback(bridge.close)
-                replies = self._subscribe(inbox, bridge)
-                if settings.query_model:
-                    bridge.model_query = ModelVersionQuery(
-                        self._session, bridge.device, replies, stop=stop
-                    )
-                    bridge.model_query.start(
-                        attempts=STARTUP_QUERY_ATTEMPTS, retry_interval_s=STARTUP_QUERY_RETRY_S
-                    )
-            stack.enter_context(Presence(self._session, SERVICE, settings.devices))
-            logger.info("%s ready for devices %s", SERVICE, ", ".join(settings.devices))
-            self._loop(inbox, bridges, reporter, stop)
-            for bridge in bridges:
-                if bridge.model_query is not None:
-                    bridge.model_query.join()
+        period_ns = round(1e9 / settings.state_rate_hz)
+        self._next_state_ns = self._clock_ns()
+        DeviceRunner(
+            self._session,
+            SERVICE,
+            settings.devices,
+            self._open_device,
+            event_interval_s=settings.event_interval_s,
+            sequence=SequenceGuard(resync_after_s=settings.resync_after_s),
+            # Wake at least once per state period, so the watchdog is never late by more.
+            wake_s=lambda _: max(self._next_state_ns - self._clock_ns(), 0) / 1e9,
+            step=lambda bridges: self._step(bridges, period_ns),
+        ).serve(stop)
 
-    def _device_bridge(
-        self, device: str, publish_event: Callable[[Event], None], reporter: RejectionReporter
-    ) -> DeviceBridge:
+    def _open_device(self, context: DeviceContext, device: str) -> DeviceBridge:
         settings = self._settings
         safety = MotorSafety(
             SafetySettings(
@@ -278,47 +259,16 @@ class MotorBridge:
         )
         driver = self._driver_factory(device, self._clock_ns())
         return DeviceBridge(
-            self._session, device, safety, driver, publish_event, reporter, self._clock_ns
+            context, device, safety, driver, self._clock_ns, query_model=settings.query_model
         )
 
-    @staticmethod
-    def _subscribe(inbox: Inbox, bridge: DeviceBridge) -> Subscription[ModelAnnouncement]:
-        """Subscribe to the device's inputs; return the mailbox for model query replies."""
-        device, urgent = bridge.device, Precedence.URGENT
-        # Override and model first when input queues up: both change what an intent means.
-        inbox.subscribe(keys.override(device), Override, bridge.on_override, precedence=urgent)
-        inbox.subscribe(keys.model(device), ModelAnnouncement, bridge.on_model, precedence=urgent)
-        inbox.subscribe(
-            keys.calibration_motor(device),
-            CalibrationMotorCommand,
-            bridge.on_calibration,
-            precedence=urgent,
-        )
-        inbox.subscribe(keys.intent(device), IntentMessage, bridge.on_intent)
-        inbox.subscribe(keys.features(device), FeatureVector, bridge.on_features)
-        return inbox.mailbox(
-            keys.model(device), ModelAnnouncement, bridge.on_model_reply, precedence=urgent
-        )
-
-    def _loop(
-        self,
-        inbox: Inbox,
-        bridges: list[DeviceBridge],
-        reporter: RejectionReporter,
-        stop: threading.Event,
-    ) -> None:
-        period_ns = round(1e9 / self._settings.state_rate_hz)
-        next_state_ns = self._clock_ns()
-        while not stop.is_set():
-            # Wake at least once per state period, so the watchdog is never late by more.
-            inbox.dispatch(max(next_state_ns - self._clock_ns(), 0) / 1e9)
-            now_ns = self._clock_ns()
+    def _step(self, bridges: Sequence[DeviceBridge], period_ns: int) -> None:
+        now_ns = self._clock_ns()
+        for bridge in bridges:
+            bridge.step(now_ns)
+        if now_ns >= self._next_state_ns:
             for bridge in bridges:
-                bridge.step(now_ns)
-            if now_ns >= next_state_ns:
-                for bridge in bridges:
-                    bridge.publish_state()
-                next_state_ns += period_ns
-                if next_state_ns <= now_ns:  # fell behind: skip missed states, do not burst
-                    next_state_ns = now_ns + period_ns
-            reporter.flush()
+                bridge.publish_state()
+            self._next_state_ns += period_ns
+            if self._next_state_ns <= now_ns:  # fell behind: skip missed states, do not burst
+                self._next_state_ns = now_ns + period_ns

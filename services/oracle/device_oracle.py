@@ -4,37 +4,23 @@ it runs in the service's worker thread."""
 
 from __future__ import annotations
 
-import logging
-import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import zenoh
 
 from orthosis.algorithm.algorithm_config import OracleSettings
 from orthosis.algorithm.armband_alignment import ArmbandAligner, Realignment
 from orthosis.algorithm.ensemble import Ensemble
 from orthosis.algorithm.streaming import OracleState
 from orthosis.model.model_file import Model
+from orthosis.model.model_lineage import ModelSwitch, announcement_of, decide
 from orthosis.wire import keys
-from orthosis.wire.messages import (
-    DeviceConfig,
-    Event,
-    LearnerOutputs,
-    ModelAnnouncement,
-    OracleStatus,
-    Severity,
-)
-from orthosis_services.bus import Delivery, InputRejectedError, Received, TypedPublisher
-from orthosis_services.bus.model_source import (
-    ModelQueryable,
-    ModelSwitch,
-    announcement_of,
-    model_switch,
-)
-
-logger = logging.getLogger(__name__)
+from orthosis.wire.messages import DeviceConfig, LearnerOutputs, ModelAnnouncement, OracleStatus
+from orthosis_services.bus import InputRejectedError, Precedence, Received
+from orthosis_services.bus.device_runner import DeviceContext
+from orthosis_services.bus.model_follower import Origin, switch_of
+from orthosis_services.bus.publisher import Delivery, TypedPublisher
+from orthosis_services.bus.served_model import ServedModel, is_newer_config, loaded_text
 
 SERVICE = "oracle"
 KEPT_CONFIGS = 8  # inference is at most a few ticks behind a config change, never 8 changes
@@ -44,14 +30,10 @@ class DeviceOracle:
     """Everything of one device. ``on_learners`` does one tick's work."""
 
     def __init__(
-        self,
-        session: zenoh.Session,
-        device: str,
-        model: Model,
-        publish_event: Callable[[Event], None],
+        self, context: DeviceContext, device: str, model: Model, *, query_config: bool
     ) -> None:
+        session, inbox = context.session, context.inbox
         self.device = device
-        self.model = model
         # Configs by version: a tick is labelled with the oracle settings of the config its
         # learner outputs name, so that config changes apply at the same tick as in inference.
         self.configs: dict[int, DeviceConfig] = {}
@@ -59,16 +41,26 @@ class DeviceOracle:
         # aligned-dssm: the armband re-alignment detector runs here, in lockstep with the
         # oracle, on the features as inference turned them; a re-alignment is a new model.
         self.aligner: ArmbandAligner | None = model.new_aligner()
-        self.wants_model = False  # the worker starts a model query when set
+        self.events = context.events(device)
         self._behind_reported: int | None = None
-        self._publish_event = publish_event
         self._statuses = TypedPublisher(
             session, keys.oracle_status(device), OracleStatus, Delivery.CONTROL_STREAM
         )
         self._announcements = TypedPublisher(
             session, keys.model(device), ModelAnnouncement, Delivery.STATE
         )
-        self._queryable = ModelQueryable(session, device, announcement_of(model, device))
+        self._served = ServedModel(session, device, model)
+        self.follower = context.follow_model(device, self.on_model)
+        configs = inbox.subscribe(
+            keys.config(device), DeviceConfig, self.on_config, precedence=Precedence.URGENT
+        )
+        inbox.subscribe(keys.learners(device), LearnerOutputs, self.on_learners)
+        if query_config:
+            context.query_config(device, configs)
+
+    @property
+    def model(self) -> Model:
+        return self._served.model
 
     @property
     def adapt(self) -> bool:
@@ -87,9 +79,25 @@ class DeviceOracle:
         return self.configs[max(known)].oracle
 
     def close(self) -> None:
-        self._queryable.close()
+        self._served.close()
         self._statuses.close()
         self._announcements.close()
+
+    def resume(self, *, attempts: int) -> None:
+        """Prefer the newest compatible model another service announces over the file's."""
+        newest = self.follower.resume(self.model, attempts=attempts)
+        if newest is not None:
+            self.switch_to(*newest)
+        model = self.model
+        self.events.event(
+            "model_loaded",
+            "info",
+            loaded_text(model.version, resumed=newest is not None)
+            + ("" if self.adapt else " (static: no updates)"),
+            model_version=model.version,
+            source="queryable" if newest is not None else "file",
+            adapt=self.adapt,
+        )
 
     def on_learners(self, received: Received[LearnerOutputs]) -> None:
         message = received.message
@@ -116,15 +124,15 @@ class DeviceOracle:
             )
         )
 
-    def on_model(self, received: Received[ModelAnnouncement]) -> None:
+    def on_model(self, received: Received[ModelAnnouncement], _origin: Origin) -> None:
         """A newer model announced by someone else (or fetched because we fell behind)."""
         announcement = received.message
-        switch = model_switch(self.model, announcement)
+        switch = switch_of(decide(self.model, announcement))
         if switch is None:
             return  # our own announcement coming back, or an older model
         model, recalibrated = switch.model, switch.recalibration
         self.switch_to(switch, announcement)
-        self.event(
+        self.events.event(
             "model_adopted",
             "info",
             f"following model version {model.version} announced on {keys.model(self.device)}"
@@ -138,37 +146,26 @@ class DeviceOracle:
         """Adopt a newer model of the same lineage, or restart with a recalibration: samples
         pooled on the old standardisation mean nothing to the new ensemble."""
         model = switch.model
-        if not switch.recalibration:
-            self.adopt(model, announcement)
-            return
-        self.model = model
-        self.state = OracleState(model.ensemble.size, oracle_updates=model.document.oracle_updates)
-        self.aligner = model.new_aligner()  # the new calibration's activation model
-        self._queryable.update(announcement)
-
-    def adopt(self, model: Model, announcement: ModelAnnouncement) -> None:
-        """Continue from a newer, compatible ``model``; the buffers stay (same lineage, same
-        standardised features, labels agreed by the ensemble)."""
-        self.model = model
-        self.state.oracle_updates = model.document.oracle_updates
-        if self.aligner is not None:
-            self.aligner.shift = model.alignment_shift
-        self._queryable.update(announcement)
+        if switch.recalibration:
+            updates = model.document.oracle_updates
+            self.state = OracleState(model.ensemble.size, oracle_updates=updates)
+            self.aligner = model.new_aligner()  # the new calibration's activation model
+        else:
+            # The same lineage: the buffers stay (same standardised features, labels agreed
+            # by the ensemble).
+            self.state.oracle_updates = model.document.oracle_updates
+            if self.aligner is not None:
+                self.aligner.shift = model.alignment_shift
+        self._served.replace(model, announcement)
 
     def on_config(self, received: Received[DeviceConfig]) -> None:
         config = received.message
-        applied = self.config_version
-        if config.config_version == applied:
+        if not is_newer_config(config, self.config_version):
             return
-        if config.config_version < applied:
-            raise InputRejectedError(
-                "stale_config_version",
-                f"config_version {config.config_version} is older than the applied {applied}",
-            )
         self.configs[config.config_version] = config
         for old in sorted(self.configs)[:-KEPT_CONFIGS]:
             del self.configs[old]
-        self.event(
+        self.events.event(
             "config_applied",
             "info",
             f"config version {config.config_version} in force from the first tick inference "
@@ -218,10 +215,9 @@ class DeviceOracle:
             model, self.device, tick=message.seq, sensor_time_ns=message.sensor_time_ns
         )
         self._announcements.put(announcement)
-        self.model = model
-        self._queryable.update(announcement)
+        self._served.replace(model, announcement)
         if realignment is not None:
-            self.event(
+            self.events.event(
                 "armband_realigned",
                 "info",
                 f"armband turned back by {realignment.shift} electrode(s) (was "
@@ -237,7 +233,7 @@ class DeviceOracle:
             )
             if sum(samples) == 0:
                 return  # a re-alignment alone: no learner changed
-        self.event(
+        self.events.event(
             "model_updated",
             "info",
             f"model version {model.version} after tick {message.seq}: "
@@ -252,10 +248,10 @@ class DeviceOracle:
     def _behind(self, message: LearnerOutputs) -> None:
         """Inference runs a newer model than ours: ask for it instead of updating an old one
         (which would announce a version that already exists)."""
-        self.wants_model = True
+        self.follower.query(attempts=3)
         if self._behind_reported != message.model_version:
             self._behind_reported = message.model_version
-            self.event(
+            self.events.event(
                 "model_behind",
                 "warning",
                 f"inference runs model version {message.model_version}, the oracle "
@@ -263,27 +259,3 @@ class DeviceOracle:
                 model_version=self.model.version,
                 inference_model_version=message.model_version,
             )
-
-    def event(
-        self,
-        kind: str,
-        severity: Severity,
-        text: str,
-        *,
-        sensor_time_ns: int | None = None,
-        **details: Any,
-    ) -> None:
-        log = logger.warning if severity != "info" else logger.info
-        log("%s: %s: %s", self.device, kind, text)
-        self._publish_event(
-            Event(
-                device=self.device,
-                service=SERVICE,
-                kind=kind,
-                severity=severity,
-                text=text,
-                wall_time_ns=time.time_ns(),
-                sensor_time_ns=sensor_time_ns,
-                details=details,
-            )
-        )

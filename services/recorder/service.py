@@ -278,7 +278,7 @@ class Recorder:
 
     def _subscribe(
         self, key_expression: str, inbound: queue.Queue[_Sample | None], drops: _DropCounter
-    ) -> ChannelPump:
+    ) -> ChannelPump[zenoh.Sample]:
         clock = self._wall_clock_ns
 
         def enqueue(sample: zenoh.Sample) -> None:

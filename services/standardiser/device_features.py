@@ -14,7 +14,7 @@ afresh and tick indices follow the new clock.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -32,6 +32,7 @@ from orthosis.wire.messages import (
     SensorMessage,
 )
 from orthosis_services.bus import InputRejectedError
+from orthosis_services.bus.notice import Notice
 from orthosis_services.standardiser.sensor_time_order import SensorTimeOrder
 
 EmgKindSetting = Literal["auto", "raw", "envelope"]
@@ -50,14 +51,6 @@ class Rejection:
     reason: str
     text: str
     sensor_time_ns: int | None
-
-
-@dataclass(frozen=True)
-class Notice:
-    kind: str
-    severity: Literal["info", "warning", "error"]
-    text: str
-    details: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -120,15 +113,20 @@ class DeviceFeatures:
     def model_version(self) -> int:
         return self.model.version
 
-    def adopt(self, model: Model) -> Notice:
-        """Switch to ``model`` between ticks; it must have the same features (an oracle update
-        or a restored snapshot keeps them). Raises ``InputRejectedError`` otherwise."""
+    def check_features(self, model: Model) -> None:
+        """``InputRejectedError`` (``feature_mismatch``) unless ``model`` has the running
+        model's features: the only ones this device's streams are assembled into."""
         if model.feature_names != self.model.feature_names:
             raise InputRejectedError(
                 "feature_mismatch",
                 f"model {model.version} has features {list(model.feature_names)}, the running "
                 f"model {list(self.model.feature_names)}",
             )
+
+    def adopt(self, model: Model) -> Notice:
+        """Switch to ``model`` between ticks; it must have the same features (an oracle update
+        or a recalibration keeps them). Raises ``InputRejectedError`` otherwise."""
+        self.check_features(model)
         old = self.model.standardiser
         changed = not (
             np.array_equal(old.mean, model.standardiser.mean)

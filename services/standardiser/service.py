@@ -1,25 +1,28 @@
 """The standardiser: per device it subscribes to the sensor topics its model needs and to
 ``keys.model``, runs ``DeviceFeatures`` in the thread calling ``serve`` and publishes each
-completed tick as a ``FeatureVector``; bad input is rejected, counted and reported."""
+completed tick as a ``FeatureVector``; bad input is rejected, counted and reported.
+
+It follows the model inference runs, by the same rule (``orthosis.model.model_lineage``):
+only a newer version, of the running lineage or a recalibration of it. It needs only the
+feature names and the standardisation statistics, but statistics of a model that inference
+refuses would standardise features for an ensemble nobody runs; and a model with other
+feature names is refused as ``feature_mismatch``, the features being all it assembles.
+"""
 
 from __future__ import annotations
 
-import contextlib
-import logging
 import threading
-import time
 from collections.abc import Callable
 from typing import Any
 
 import zenoh
 
-from orthosis.errors import ModelFormatError
-from orthosis.model.model_file import Model, model_from_dict
+from orthosis.model.model_file import Model
+from orthosis.model.model_lineage import ModelSwitch, Rejected, decide
 from orthosis.wire import keys
 from orthosis.wire.keys import Modality
 from orthosis.wire.messages import (
     EmgSample,
-    Event,
     FeatureVector,
     JointAngleSample,
     ModelAnnouncement,
@@ -29,22 +32,16 @@ from orthosis.wire.messages import (
 )
 from orthosis_services.bus import (
     Delivery,
-    EventPublisher,
-    Inbox,
     InputRejectedError,
-    Precedence,
-    Presence,
     Received,
-    RejectionReporter,
     SequenceGuard,
     SequenceViolation,
     TypedPublisher,
-    query_into,
 )
+from orthosis_services.bus.device_runner import DeviceContext, DeviceRunner
+from orthosis_services.bus.model_follower import Origin
 from orthosis_services.standardiser.device_features import DeviceFeatures, Outcome
 from orthosis_services.standardiser.settings import StandardiserSettings
-
-logger = logging.getLogger(__name__)
 
 SERVICE = "standardiser"
 
@@ -54,6 +51,9 @@ SCHEMAS: dict[Modality, type[SensorMessage]] = {
     Modality.PRESSURE: PressureSample,
     Modality.MOTOR: MotorPositionSample,
 }
+
+# At start-up the model's services may come up after the standardiser: keep asking for ~5 s.
+STARTUP_QUERY_ATTEMPTS, STARTUP_QUERY_RETRY_S = 10, 0.5
 
 
 class _SequenceOnly(SequenceGuard):
@@ -68,22 +68,29 @@ class _SequenceOnly(SequenceGuard):
 
 
 class DeviceChannel:
-    """One device's ``DeviceFeatures`` wired to its publisher and the reporters."""
+    """One device's ``DeviceFeatures`` wired to its inputs, its publisher and the reporters."""
 
     def __init__(
-        self,
-        session: zenoh.Session,
-        features: DeviceFeatures,
-        reporter: RejectionReporter,
-        publish_event: Callable[[Event], None],
+        self, context: DeviceContext, features: DeviceFeatures, *, query_model: bool
     ) -> None:
         self.features = features
         self.device = features.device
-        self._reporter = reporter
-        self._publish_event = publish_event
+        self._reporter = context.reporter
+        self._events = context.events(self.device)
         self._publisher = TypedPublisher(
-            session, keys.features(self.device), FeatureVector, Delivery.DATA_STREAM
+            context.session, keys.features(self.device), FeatureVector, Delivery.DATA_STREAM
         )
+        follower = context.follow_model(self.device, self.on_model)
+        for modality in features.modalities:
+            context.inbox.subscribe(
+                keys.sensor(self.device, modality), SCHEMAS[modality], self.handler(modality)
+            )
+        if query_model:
+            # In the background: a restarted standardiser adopts the newest model the system
+            # runs now; the reply is judged in the worker thread like an announcement.
+            follower.query(
+                attempts=STARTUP_QUERY_ATTEMPTS, retry_interval_s=STARTUP_QUERY_RETRY_S, newest=1
+            )
 
     def close(self) -> None:
         self._publisher.close()
@@ -94,16 +101,14 @@ class DeviceChannel:
 
         return on_sample
 
-    def on_model(self, received: Received[ModelAnnouncement]) -> None:
-        try:
-            model = model_from_dict(received.message.model)
-        except ModelFormatError as error:
-            raise InputRejectedError("invalid_model", str(error)) from None
-        current = self.features.model
-        if model.version == current.version and model.document == current.document:
-            return  # the same model again (a start-up query reply and the file, say)
-        notice = self.features.adopt(model)
-        self._apply(Outcome(notices=[notice]))
+    def on_model(self, received: Received[ModelAnnouncement], _origin: Origin) -> None:
+        decision = decide(self.features.model, received.message)
+        if isinstance(decision, Rejected):
+            if decision.candidate is not None:
+                self.features.check_features(decision.candidate)
+            raise InputRejectedError(decision.reason.value, decision.text)
+        if isinstance(decision, ModelSwitch):
+            self._apply(Outcome(notices=[self.features.adopt(decision.model)]))
 
     def _apply(self, outcome: Outcome) -> None:
         for vector in outcome.features:
@@ -114,15 +119,7 @@ class DeviceChannel:
                 sensor_time_ns=rejection.sensor_time_ns,
             )  # fmt: skip
         for notice in outcome.notices:
-            log = logger.info if notice.severity == "info" else logger.warning
-            log("%s: %s: %s", self.device, notice.kind, notice.text)
-            self._publish_event(
-                Event(
-                    device=self.device, service=SERVICE, kind=notice.kind,
-                    severity=notice.severity, text=notice.text, wall_time_ns=time.time_ns(),
-                    details=notice.details,
-                )
-            )  # fmt: skip
+            self._events.publish(notice)
 
 
 class Standardiser:
@@ -135,9 +132,20 @@ class Standardiser:
         self._settings = settings
         self._model = model
 
-    def _device_features(self, device: str) -> DeviceFeatures:
+    def serve(self, stop: threading.Event) -> None:
         settings = self._settings
-        return DeviceFeatures(
+        DeviceRunner(
+            self._session,
+            SERVICE,
+            settings.devices,
+            self._open_device,
+            event_interval_s=settings.event_interval_s,
+            sequence=_SequenceOnly(resync_after_s=settings.resync_after_s),
+        ).serve(stop)
+
+    def _open_device(self, context: DeviceContext, device: str) -> DeviceChannel:
+        settings = self._settings
+        features = DeviceFeatures(
             device,
             self._model,
             emg_kind=settings.emg_kind,
@@ -146,51 +154,4 @@ class Standardiser:
             lateness_ns=round(settings.alignment_lateness_ms * 1e6),
             resync_after_ns=round(settings.resync_after_s * 1e9),
         )
-
-    def serve(self, stop: threading.Event) -> None:
-        settings = self._settings
-        publish_event = EventPublisher(self._session)
-        reporter = RejectionReporter(
-            SERVICE, publish_event, min_interval_s=settings.event_interval_s
-        )
-        with contextlib.ExitStack() as stack:
-            inbox = stack.enter_context(
-                Inbox(
-                    self._session,
-                    reporter,
-                    sequence=_SequenceOnly(resync_after_s=settings.resync_after_s),
-                )
-            )
-            queries: list[threading.Thread] = []
-            for device in settings.devices:
-                channel = DeviceChannel(
-                    self._session, self._device_features(device), reporter, publish_event
-                )
-                stack.callback(channel.close)
-                models = inbox.subscribe(
-                    keys.model(device), ModelAnnouncement, channel.on_model,
-                    precedence=Precedence.URGENT,
-                )  # fmt: skip
-                for modality in channel.features.modalities:
-                    inbox.subscribe(
-                        keys.sensor(device, modality), SCHEMAS[modality], channel.handler(modality)
-                    )
-                if settings.query_model:
-                    # In the background: a restarted standardiser adopts the model the system
-                    # runs now; the replies are validated by the inbox like any announcement.
-                    thread = threading.Thread(
-                        target=query_into,
-                        args=(self._session, keys.model(device), models),
-                        kwargs={"stop": stop},
-                        name=f"model query {device}",
-                        daemon=True,
-                    )
-                    thread.start()
-                    queries.append(thread)
-            stack.enter_context(Presence(self._session, SERVICE, settings.devices))
-            logger.info("%s ready for devices %s", SERVICE, ", ".join(settings.devices))
-            while not stop.is_set():
-                inbox.dispatch(0.05)
-                reporter.flush()
-            for thread in queries:
-                thread.join()
+        return DeviceChannel(context, features, query_model=settings.query_model)

@@ -14,16 +14,12 @@ import httpx
 import zenoh
 
 from orthosis.model.model_file import Model, load_model
+from orthosis.model.model_lineage import announcement_of, model_fingerprint, model_of
 from orthosis.wire import keys
 from orthosis.wire.messages import Event, ModelAnnouncement
 from orthosis_services.bus import Delivery, Presence, publish
-from orthosis_services.bus.model_source import (
-    ModelQueryable,
-    announcement_of,
-    fetch_announcements,
-    model_fingerprint,
-    model_of,
-)
+from orthosis_services.bus.model_follower import fetch_announcements
+from orthosis_services.bus.model_source import ModelQueryable
 from tests.integration.conftest import Collect, StartService
 from tests.integration.control_plane_harness import (
     DEVICE,

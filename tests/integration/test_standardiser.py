@@ -243,6 +243,7 @@ def test_model_announcements_are_adopted_between_ticks_and_bad_ones_rejected(
     other, _ = model_file(tmp_path, "sm-partial", seed=2)  # other statistics, same features
     restored = Model(other.document.model_copy(update={"model_version": 4}))
     emg_only = train("se-partial", roam_csv.emg_only(calibration_recording(1)))
+    emg_only = Model(emg_only.document.model_copy(update={"model_version": 3}))  # newer
     features = collect(keys.features("d1"), FeatureVector)
     events = Events(collect, "d1")
     start_standardiser(start_service, ["d1"], path)
@@ -279,6 +280,47 @@ def test_model_announcements_are_adopted_between_ticks_and_bad_ones_rejected(
     assert_features(
         vectors[n:], restored, ticks[n:], restored.standardiser.transform(unstandardised[n:])
     )
+
+
+def test_an_older_model_version_announced_late_is_ignored(
+    session: zenoh.Session, collect: Collect, start_service: StartService, tmp_path: Path
+) -> None:
+    model, path = model_file(tmp_path, "sm-partial")
+    other, _ = model_file(tmp_path, "sm-partial", seed=2)  # a recalibration: other statistics
+    newer = Model(other.document.model_copy(update={"model_version": 3}))
+    older = Model(identity_model(other).document.model_copy(update={"model_version": 2}))
+    features = collect(keys.features("d1"), FeatureVector)
+    events = Events(collect, "d1")
+    start_standardiser(start_service, ["d1"], path)
+    streams = SimulatedSubject(1).session(1.0)
+    readings = readings_of(streams)
+    half = next(i for i, r in enumerate(readings) if r.sensor_time_ns > 500 * MS)
+    publisher = SamplePublisher(session, "d1")
+    publisher.publish(readings[:half])
+    before = collect_features(features, 50)
+
+    def announce(version: int, document: dict[str, Any]) -> None:
+        announcement = ModelAnnouncement(
+            device="d1", model_version=version, oracle_updates=0, sensor_time_ns=500 * MS,
+            tick=50, model=document,
+        )  # fmt: skip
+        publisher.put(keys.model("d1"), announcement)
+
+    announce(3, json.loads(newer.to_json()))
+    events.expect("model_adopted", model_version=3)
+    announce(2, json.loads(older.to_json()))  # a lagging queryable's reply, say
+    announce(9, {})  # handled after version 2 (same key, same order): a marker
+    events.expect("rejected", reason="invalid_model", topic="model")
+    assert [
+        e.details["model_version"] for e in events.collector.seen if e.kind == "model_adopted"
+    ] == [3]
+    publisher.publish(readings[half:])
+    ticks, _ = offline(model, streams)
+    _, unstandardised = offline(identity_model(model), streams)
+    vectors = collect_features(features, ticks[-1])
+    n = len(before)
+    # Version 3's statistics to the end: version 2 came too late to matter.
+    assert_features(vectors[n:], newer, ticks[n:], newer.standardiser.transform(unstandardised[n:]))
 
 
 def identity_model(model: Model) -> Model:

@@ -8,13 +8,10 @@ import pytest
 
 from orthosis.intents import Intent, MotorCommand
 from orthosis.wire.messages import CalibrationMotorCommand, IntentMessage, Override
+from orthosis_services.motor_bridge.behaviour import Behaviour, Outcome
+from orthosis_services.motor_bridge.motion_limits import SafetySettings
 from orthosis_services.motor_bridge.motor_driver import MotorReading
-from orthosis_services.motor_bridge.safety import (
-    Behaviour,
-    MotorSafety,
-    Outcome,
-    SafetySettings,
-)
+from orthosis_services.motor_bridge.safety import MotorSafety
 
 MS = 1_000_000
 RETRACT, EXTEND = MotorCommand.RETRACT_TENDON, MotorCommand.EXTEND_TENDON

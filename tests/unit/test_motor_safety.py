@@ -8,15 +8,11 @@ import pytest
 
 from orthosis.intents import Intent, MotorCommand
 from orthosis.wire.messages import IntentMessage, Override
+from orthosis_services.motor_bridge.behaviour import Behaviour, Outcome
+from orthosis_services.motor_bridge.held_intents import MAX_HELD_INTENTS
+from orthosis_services.motor_bridge.motion_limits import MotionLimits, SafetySettings
 from orthosis_services.motor_bridge.motor_driver import MotorReading
-from orthosis_services.motor_bridge.safety import (
-    MAX_HELD_INTENTS,
-    Behaviour,
-    MotionLimits,
-    MotorSafety,
-    Outcome,
-    SafetySettings,
-)
+from orthosis_services.motor_bridge.safety import MotorSafety
 
 MS = 1_000_000
 TIMEOUT = 100 * MS

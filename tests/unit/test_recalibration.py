@@ -8,8 +8,8 @@ import numpy as np
 from orthosis.algorithm.methods import train
 from orthosis.intents import Intent
 from orthosis.model.model_file import Model
+from orthosis.model.model_lineage import incompatibility, is_recalibration
 from orthosis.recording import Recording
-from orthosis_services.bus.model_source import incompatibility, is_recalibration
 
 
 def recording(seed: int, name: str, columns: int = 11) -> Recording:
