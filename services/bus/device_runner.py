@@ -10,7 +10,7 @@ import logging
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Generic, Protocol, TypeVar
+from typing import Protocol, TypeVar
 
 import zenoh
 
@@ -96,46 +96,57 @@ def _idle_wake(_units: Sequence[DeviceUnit]) -> float:
     return IDLE_WAKE_S
 
 
-@dataclass
-class DeviceRunner(Generic[U]):
-    """Runs ``service`` for ``devices`` in the thread calling ``serve``.
+class RunnerSettings(Protocol):
+    """The settings fields every per-device service has."""
+
+    @property
+    def devices(self) -> Sequence[str]: ...
+
+    @property
+    def event_interval_s(self) -> float: ...
+
+    @property
+    def resync_after_s(self) -> float: ...
+
+
+def serve_devices(
+    session: zenoh.Session,
+    stop: threading.Event,
+    service: str,
+    settings: RunnerSettings,
+    open_device: Callable[[DeviceContext, str], U],
+    *,
+    sequence: SequenceGuard | None = None,
+    start: Callable[[DeviceContext, Sequence[U]], None] = _no_start,
+    wake_s: Callable[[Sequence[U]], float] = _idle_wake,
+    step: Callable[[Sequence[U]], None] = _no_step,
+) -> None:
+    """Run ``service`` for ``settings.devices`` in this thread until ``stop`` is set.
 
     Hooks: ``open_device`` builds a device's object and subscribes its inputs (in device
     order); ``start`` runs once every device is subscribed, before the service is announced
     ready (start-up queries whose answer must be in force first); ``wake_s`` says how long
-    the next dispatch may wait; ``step`` runs after every dispatch.
+    the next dispatch may wait; ``step`` runs after every dispatch. ``sequence`` checks each
+    stream's ``seq`` (default: resynchronised after ``settings.resync_after_s`` of silence).
     """
-
-    session: zenoh.Session
-    service: str
-    devices: Sequence[str]
-    open_device: Callable[[DeviceContext, str], U]
-    event_interval_s: float
-    sequence: SequenceGuard
-    start: Callable[[DeviceContext, Sequence[U]], None] = _no_start
-    wake_s: Callable[[Sequence[U]], float] = _idle_wake
-    step: Callable[[Sequence[U]], None] = _no_step
-
-    def serve(self, stop: threading.Event) -> None:
-        publish_event = EventPublisher(self.session)
-        reporter = RejectionReporter(
-            self.service, publish_event, min_interval_s=self.event_interval_s
-        )
-        with contextlib.ExitStack() as stack:
-            inbox = stack.enter_context(Inbox(self.session, reporter, sequence=self.sequence))
-            context = DeviceContext(
-                self.session, self.service, inbox, reporter, stop, publish_event
-            )
-            units: list[U] = []
-            for device in self.devices:
-                unit = self.open_device(context, device)
-                stack.callback(unit.close)
-                units.append(unit)
-            self.start(context, units)
-            stack.enter_context(Presence(self.session, self.service, self.devices))
-            logger.info("%s ready for devices %s", self.service, ", ".join(self.devices))
-            while not stop.is_set():
-                inbox.dispatch(self.wake_s(units))
-                self.step(units)
-                reporter.flush()
-            context.join()
+    if sequence is None:
+        sequence = SequenceGuard(resync_after_s=settings.resync_after_s)
+    devices = list(settings.devices)
+    publish_event = EventPublisher(session)
+    reporter = RejectionReporter(service, publish_event, min_interval_s=settings.event_interval_s)
+    with contextlib.ExitStack() as stack:
+        inbox = stack.enter_context(Inbox(session, reporter, sequence=sequence))
+        context = DeviceContext(session, service, inbox, reporter, stop, publish_event)
+        units: list[U] = []
+        for device in devices:
+            unit = open_device(context, device)
+            stack.callback(unit.close)
+            units.append(unit)
+        start(context, units)
+        stack.enter_context(Presence(session, service, devices))
+        logger.info("%s ready for devices %s", service, ", ".join(devices))
+        while not stop.is_set():
+            inbox.dispatch(wake_s(units))
+            step(units)
+            reporter.flush()
+        context.join()

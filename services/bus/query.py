@@ -5,7 +5,7 @@ may start later than ours, so the query is retried a few times. Run it in a thre
 
 ``query_into`` makes a default ``get``: for a key that several services serve with possibly
 different values (``keys.model``: inference and oracle) it returns one arbitrary reply; ask
-every queryable there instead (``model_source.fetch_announcements``).
+every queryable there instead (``model_follower.fetch_announcements``).
 """
 
 from __future__ import annotations

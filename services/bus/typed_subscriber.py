@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, TypedDict, TypeVar, Unpack
 
 import zenoh
 
@@ -52,6 +52,11 @@ class Precedence(IntEnum):
 
     URGENT = 0
     NORMAL = 1
+
+
+class SubscriptionOptions(TypedDict, total=False):
+    precedence: Precedence
+    max_payload_bytes: int
 
 
 @dataclass(frozen=True)
@@ -131,12 +136,10 @@ class Inbox:
         key_expr: str,
         schema: type[M],
         handler: Callable[[Received[M]], None],
-        *,
-        precedence: Precedence = Precedence.NORMAL,
-        max_payload_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES,
+        **options: Unpack[SubscriptionOptions],
     ) -> Subscription[M]:
         """Declare a subscriber on ``key_expr``; ``handler`` gets each valid ``schema`` message."""
-        subscription = Subscription(self, key_expr, schema, handler, precedence, max_payload_bytes)
+        subscription = self.mailbox(key_expr, schema, handler, **options)
 
         def sink(sample: zenoh.Sample) -> None:
             # Runs on a Zenoh thread: copy the bytes out and enqueue, nothing else.

@@ -15,7 +15,7 @@ from orthosis.algorithm.algorithm_config import AlgorithmConfig
 from orthosis.algorithm.armband_alignment import AlignmentModel, shift_emg
 from orthosis.algorithm.streaming import InferenceState
 from orthosis.model.model_file import Model
-from orthosis.model.model_lineage import ModelSwitch, decide, model_fingerprint
+from orthosis.model.model_lineage import ModelSwitch, model_fingerprint
 from orthosis.wire import keys
 from orthosis.wire.messages import (
     DeviceConfig,
@@ -27,9 +27,9 @@ from orthosis.wire.messages import (
 )
 from orthosis_services.bus import InputRejectedError, Precedence, Received
 from orthosis_services.bus.device_runner import DeviceContext
-from orthosis_services.bus.model_follower import Origin, switch_of
+from orthosis_services.bus.model_follower import Origin
 from orthosis_services.bus.publisher import Delivery, TypedPublisher
-from orthosis_services.bus.served_model import ServedModel, is_newer_config, loaded_text
+from orthosis_services.bus.served_model import ModelDevice, is_newer_config
 from orthosis_services.inference.oracle_barrier import OracleBarrier, Verdict
 
 logger = logging.getLogger(__name__)
@@ -47,7 +47,7 @@ def effective_algorithm(model: Model, config: DeviceConfig | None) -> AlgorithmC
     return algorithm.model_copy(update={"thresholds": config.thresholds, "oracle": config.oracle})
 
 
-class DeviceInference:
+class DeviceInference(ModelDevice):
     """Everything of one device. ``advance`` processes the ticks the barrier lets through."""
 
     def __init__(
@@ -60,7 +60,6 @@ class DeviceInference:
         query_config: bool,
     ) -> None:
         session, inbox = context.session, context.inbox
-        self.device = device
         self.config: DeviceConfig | None = None
         self.algorithm = effective_algorithm(model, None)
         self.state = InferenceState(model.ensemble, self.algorithm)
@@ -69,15 +68,13 @@ class DeviceInference:
         self.alignment: AlignmentModel | None = model.alignment
         self.barrier = barrier
         self.pending: deque[FeatureVector] = deque()
-        self.events = context.events(device)
         self._learners = TypedPublisher(
             session, keys.learners(device), LearnerOutputs, Delivery.DATA_STREAM
         )
         self._intents = TypedPublisher(
             session, keys.intent(device), IntentMessage, Delivery.CONTROL_STREAM
         )
-        self._served = ServedModel(session, device, model)
-        self.follower = context.follow_model(device, self.on_model)
+        super().__init__(context, device, model)
         # Config and oracle status before features when input queues up: they apply from
         # the next tick on.
         urgent = Precedence.URGENT
@@ -90,32 +87,13 @@ class DeviceInference:
             context.query_config(device, configs)
 
     @property
-    def model(self) -> Model:
-        return self._served.model
-
-    @property
     def config_version(self) -> int:
         return 0 if self.config is None else self.config.config_version
 
     def close(self) -> None:
-        self._served.close()
+        super().close()
         self._learners.close()
         self._intents.close()
-
-    def resume(self, *, attempts: int) -> None:
-        """Prefer the newest compatible model another service announces over the file's."""
-        newest = self.follower.resume(self.model, attempts=attempts)
-        if newest is not None:
-            self.switch_to(*newest)
-        model = self.model
-        self.events.event(
-            "model_loaded",
-            "info",
-            loaded_text(model.version, resumed=newest is not None),
-            model_version=model.version,
-            source="queryable" if newest is not None else "file",
-            adapt=model.document.algorithm.adapt,
-        )
 
     # --- handlers (worker thread) -----------------------------------------------------------
 
@@ -146,11 +124,10 @@ class DeviceInference:
 
     def on_model(self, received: Received[ModelAnnouncement], _origin: Origin) -> None:
         announcement = received.message
-        switch = switch_of(decide(self.model, announcement))
+        switch = self.take(announcement)
         if switch is None:
             return  # our own version, or an older one answered by a lagging queryable
         model, recalibrated = switch.model, switch.recalibration
-        self.switch_to(switch, announcement)
         self.events.event(
             "model_adopted",
             "info",
@@ -165,7 +142,7 @@ class DeviceInference:
             fingerprint=model_fingerprint(model),
         )
 
-    def switch_to(self, switch: ModelSwitch, announcement: ModelAnnouncement) -> None:
+    def switched(self, switch: ModelSwitch) -> None:
         """Adopt a newer model of the same lineage, or restart with a recalibration: a new
         ensemble on a new standardisation shares no filter history with the old one."""
         model = switch.model
@@ -175,7 +152,6 @@ class DeviceInference:
             self.state = InferenceState(model.ensemble, self.algorithm)
         else:
             self.state.adopt(model.ensemble)
-        self._served.replace(model, announcement)
 
     def on_config(self, received: Received[DeviceConfig]) -> None:
         config = received.message

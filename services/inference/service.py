@@ -12,8 +12,7 @@ from collections.abc import Callable, Sequence
 import zenoh
 
 from orthosis.model.model_file import Model
-from orthosis_services.bus import SequenceGuard
-from orthosis_services.bus.device_runner import IDLE_WAKE_S, DeviceContext, DeviceRunner
+from orthosis_services.bus.device_runner import IDLE_WAKE_S, DeviceContext, serve_devices
 from orthosis_services.inference.device_inference import SERVICE, DeviceInference, barrier_for
 from orthosis_services.inference.settings import InferenceSettings
 
@@ -36,18 +35,11 @@ class InferenceService:
         self._clock_ns = clock_ns
 
     def serve(self, stop: threading.Event) -> None:
-        settings = self._settings
-        DeviceRunner(
-            self._session,
-            SERVICE,
-            settings.devices,
-            self._open_device,
-            event_interval_s=settings.event_interval_s,
-            sequence=SequenceGuard(resync_after_s=settings.resync_after_s),
-            start=self._resume,
-            wake_s=self._wake_s,
-            step=self._advance,
-        ).serve(stop)
+        session, settings = self._session, self._settings
+        serve_devices(
+            session, stop, SERVICE, settings, self._open_device,
+            start=self._resume, wake_s=self._wake_s, step=self._advance,
+        )  # fmt: skip
 
     def _open_device(self, context: DeviceContext, device: str) -> DeviceInference:
         settings, model = self._settings, self._models[device]

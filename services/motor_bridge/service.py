@@ -35,10 +35,9 @@ from orthosis_services.bus import (
     InputRejectedError,
     Precedence,
     Received,
-    SequenceGuard,
     TypedPublisher,
 )
-from orthosis_services.bus.device_runner import DeviceContext, DeviceRunner
+from orthosis_services.bus.device_runner import DeviceContext, serve_devices
 from orthosis_services.bus.model_follower import Origin
 from orthosis_services.motor_bridge.behaviour import Outcome
 from orthosis_services.motor_bridge.motion_limits import MotionLimits, SafetySettings
@@ -228,20 +227,25 @@ class MotorBridge:
         self._next_state_ns = 0  # when the next motor states are due (the service's clock)
 
     def serve(self, stop: threading.Event) -> None:
-        settings = self._settings
-        period_ns = round(1e9 / settings.state_rate_hz)
+        period_ns = round(1e9 / self._settings.state_rate_hz)
         self._next_state_ns = self._clock_ns()
-        DeviceRunner(
+
+        def wake_s(_bridges: Sequence[DeviceBridge]) -> float:
+            # At least once per state period, so the watchdog is never late by more.
+            return max(self._next_state_ns - self._clock_ns(), 0) / 1e9
+
+        def step(bridges: Sequence[DeviceBridge]) -> None:
+            self._step(bridges, period_ns)
+
+        serve_devices(
             self._session,
+            stop,
             SERVICE,
-            settings.devices,
+            self._settings,
             self._open_device,
-            event_interval_s=settings.event_interval_s,
-            sequence=SequenceGuard(resync_after_s=settings.resync_after_s),
-            # Wake at least once per state period, so the watchdog is never late by more.
-            wake_s=lambda _: max(self._next_state_ns - self._clock_ns(), 0) / 1e9,
-            step=lambda bridges: self._step(bridges, period_ns),
-        ).serve(stop)
+            wake_s=wake_s,
+            step=step,
+        )
 
     def _open_device(self, context: DeviceContext, device: str) -> DeviceBridge:
         settings = self._settings

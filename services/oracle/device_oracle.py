@@ -13,27 +13,26 @@ from orthosis.algorithm.armband_alignment import ArmbandAligner, Realignment
 from orthosis.algorithm.ensemble import Ensemble
 from orthosis.algorithm.streaming import OracleState
 from orthosis.model.model_file import Model
-from orthosis.model.model_lineage import ModelSwitch, announcement_of, decide
+from orthosis.model.model_lineage import ModelSwitch, announcement_of
 from orthosis.wire import keys
 from orthosis.wire.messages import DeviceConfig, LearnerOutputs, ModelAnnouncement, OracleStatus
 from orthosis_services.bus import InputRejectedError, Precedence, Received
 from orthosis_services.bus.device_runner import DeviceContext
-from orthosis_services.bus.model_follower import Origin, switch_of
+from orthosis_services.bus.model_follower import Origin
 from orthosis_services.bus.publisher import Delivery, TypedPublisher
-from orthosis_services.bus.served_model import ServedModel, is_newer_config, loaded_text
+from orthosis_services.bus.served_model import ModelDevice, is_newer_config
 
 SERVICE = "oracle"
 KEPT_CONFIGS = 8  # inference is at most a few ticks behind a config change, never 8 changes
 
 
-class DeviceOracle:
+class DeviceOracle(ModelDevice):
     """Everything of one device. ``on_learners`` does one tick's work."""
 
     def __init__(
         self, context: DeviceContext, device: str, model: Model, *, query_config: bool
     ) -> None:
         session, inbox = context.session, context.inbox
-        self.device = device
         # Configs by version: a tick is labelled with the oracle settings of the config its
         # learner outputs name, so that config changes apply at the same tick as in inference.
         self.configs: dict[int, DeviceConfig] = {}
@@ -41,7 +40,6 @@ class DeviceOracle:
         # aligned-dssm: the armband re-alignment detector runs here, in lockstep with the
         # oracle, on the features as inference turned them; a re-alignment is a new model.
         self.aligner: ArmbandAligner | None = model.new_aligner()
-        self.events = context.events(device)
         self._behind_reported: int | None = None
         self._statuses = TypedPublisher(
             session, keys.oracle_status(device), OracleStatus, Delivery.CONTROL_STREAM
@@ -49,22 +47,13 @@ class DeviceOracle:
         self._announcements = TypedPublisher(
             session, keys.model(device), ModelAnnouncement, Delivery.STATE
         )
-        self._served = ServedModel(session, device, model)
-        self.follower = context.follow_model(device, self.on_model)
+        super().__init__(context, device, model)
         configs = inbox.subscribe(
             keys.config(device), DeviceConfig, self.on_config, precedence=Precedence.URGENT
         )
         inbox.subscribe(keys.learners(device), LearnerOutputs, self.on_learners)
         if query_config:
             context.query_config(device, configs)
-
-    @property
-    def model(self) -> Model:
-        return self._served.model
-
-    @property
-    def adapt(self) -> bool:
-        return self.model.document.algorithm.adapt
 
     @property
     def config_version(self) -> int:
@@ -79,25 +68,12 @@ class DeviceOracle:
         return self.configs[max(known)].oracle
 
     def close(self) -> None:
-        self._served.close()
+        super().close()
         self._statuses.close()
         self._announcements.close()
 
-    def resume(self, *, attempts: int) -> None:
-        """Prefer the newest compatible model another service announces over the file's."""
-        newest = self.follower.resume(self.model, attempts=attempts)
-        if newest is not None:
-            self.switch_to(*newest)
-        model = self.model
-        self.events.event(
-            "model_loaded",
-            "info",
-            loaded_text(model.version, resumed=newest is not None)
-            + ("" if self.adapt else " (static: no updates)"),
-            model_version=model.version,
-            source="queryable" if newest is not None else "file",
-            adapt=self.adapt,
-        )
+    def loaded_note(self) -> str:
+        return "" if self.adapt else " (static: no updates)"
 
     def on_learners(self, received: Received[LearnerOutputs]) -> None:
         message = received.message
@@ -126,12 +102,10 @@ class DeviceOracle:
 
     def on_model(self, received: Received[ModelAnnouncement], _origin: Origin) -> None:
         """A newer model announced by someone else (or fetched because we fell behind)."""
-        announcement = received.message
-        switch = switch_of(decide(self.model, announcement))
+        switch = self.take(received.message)
         if switch is None:
             return  # our own announcement coming back, or an older model
         model, recalibrated = switch.model, switch.recalibration
-        self.switch_to(switch, announcement)
         self.events.event(
             "model_adopted",
             "info",
@@ -142,7 +116,7 @@ class DeviceOracle:
             recalibration=recalibrated,
         )
 
-    def switch_to(self, switch: ModelSwitch, announcement: ModelAnnouncement) -> None:
+    def switched(self, switch: ModelSwitch) -> None:
         """Adopt a newer model of the same lineage, or restart with a recalibration: samples
         pooled on the old standardisation mean nothing to the new ensemble."""
         model = switch.model
@@ -156,7 +130,6 @@ class DeviceOracle:
             self.state.oracle_updates = model.document.oracle_updates
             if self.aligner is not None:
                 self.aligner.shift = model.alignment_shift
-        self._served.replace(model, announcement)
 
     def on_config(self, received: Received[DeviceConfig]) -> None:
         config = received.message
@@ -215,7 +188,7 @@ class DeviceOracle:
             model, self.device, tick=message.seq, sensor_time_ns=message.sensor_time_ns
         )
         self._announcements.put(announcement)
-        self._served.replace(model, announcement)
+        self.serve(model, announcement)
         if realignment is not None:
             self.events.event(
                 "armband_realigned",

@@ -11,8 +11,7 @@ from collections.abc import Sequence
 import zenoh
 
 from orthosis.model.model_file import Model
-from orthosis_services.bus import SequenceGuard
-from orthosis_services.bus.device_runner import DeviceContext, DeviceRunner
+from orthosis_services.bus.device_runner import DeviceContext, serve_devices
 from orthosis_services.oracle.device_oracle import SERVICE, DeviceOracle
 from orthosis_services.oracle.settings import OracleServiceSettings
 
@@ -29,16 +28,9 @@ class OracleService:
         self._models = models
 
     def serve(self, stop: threading.Event) -> None:
-        settings = self._settings
-        DeviceRunner(
-            self._session,
-            SERVICE,
-            settings.devices,
-            self._open_device,
-            event_interval_s=settings.event_interval_s,
-            sequence=SequenceGuard(resync_after_s=settings.resync_after_s),
-            start=self._resume,
-        ).serve(stop)
+        serve_devices(
+            self._session, stop, SERVICE, self._settings, self._open_device, start=self._resume
+        )
 
     def _open_device(self, context: DeviceContext, device: str) -> DeviceOracle:
         return DeviceOracle(

@@ -38,7 +38,7 @@ from orthosis_services.bus import (
     SequenceViolation,
     TypedPublisher,
 )
-from orthosis_services.bus.device_runner import DeviceContext, DeviceRunner
+from orthosis_services.bus.device_runner import DeviceContext, serve_devices
 from orthosis_services.bus.model_follower import Origin
 from orthosis_services.standardiser.device_features import DeviceFeatures, Outcome
 from orthosis_services.standardiser.settings import StandardiserSettings
@@ -133,15 +133,10 @@ class Standardiser:
         self._model = model
 
     def serve(self, stop: threading.Event) -> None:
-        settings = self._settings
-        DeviceRunner(
-            self._session,
-            SERVICE,
-            settings.devices,
-            self._open_device,
-            event_interval_s=settings.event_interval_s,
-            sequence=_SequenceOnly(resync_after_s=settings.resync_after_s),
-        ).serve(stop)
+        sequence = _SequenceOnly(resync_after_s=self._settings.resync_after_s)
+        serve_devices(
+            self._session, stop, SERVICE, self._settings, self._open_device, sequence=sequence
+        )
 
     def _open_device(self, context: DeviceContext, device: str) -> DeviceChannel:
         settings = self._settings
