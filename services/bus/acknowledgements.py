@@ -13,6 +13,7 @@ from typing import Any
 import zenoh
 
 from orthosis.model.model_file import Model
+from orthosis.model.model_lineage import model_fingerprint
 from orthosis.wire import keys
 from orthosis.wire.messages import (
     AcknowledgedConfig,
@@ -22,7 +23,6 @@ from orthosis.wire.messages import (
     ModelAnnouncement,
 )
 from orthosis_services.bus.errors import InputRejectedError
-from orthosis_services.bus.model_source import model_fingerprint
 from orthosis_services.bus.publisher import Delivery, TypedPublisher
 
 logger = logging.getLogger(__name__)

@@ -6,38 +6,31 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections import deque
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import zenoh
 
 from orthosis.algorithm.algorithm_config import AlgorithmConfig
 from orthosis.algorithm.armband_alignment import AlignmentModel, shift_emg
 from orthosis.algorithm.streaming import InferenceState
 from orthosis.model.model_file import Model
+from orthosis.model.model_lineage import ModelSwitch, model_fingerprint
 from orthosis.wire import keys
 from orthosis.wire.messages import (
     DeviceConfig,
-    Event,
     FeatureVector,
     IntentMessage,
     LearnerOutputs,
     ModelAnnouncement,
     OracleStatus,
-    Severity,
 )
-from orthosis_services.bus import Delivery, InputRejectedError, Received, TypedPublisher
+from orthosis_services.bus import InputRejectedError, Precedence, Received
 from orthosis_services.bus.acknowledgements import AcknowledgementPublisher
-from orthosis_services.bus.model_source import (
-    ModelQueryable,
-    ModelSwitch,
-    announcement_of,
-    model_fingerprint,
-    model_switch,
-)
+from orthosis_services.bus.device_runner import DeviceContext
+from orthosis_services.bus.model_follower import Origin
+from orthosis_services.bus.publisher import Delivery, TypedPublisher
+from orthosis_services.bus.served_model import ModelDevice, is_newer_config
 from orthosis_services.inference.oracle_barrier import OracleBarrier, Verdict
 
 logger = logging.getLogger(__name__)
@@ -55,19 +48,19 @@ def effective_algorithm(model: Model, config: DeviceConfig | None) -> AlgorithmC
     return algorithm.model_copy(update={"thresholds": config.thresholds, "oracle": config.oracle})
 
 
-class DeviceInference:
+class DeviceInference(ModelDevice):
     """Everything of one device. ``advance`` processes the ticks the barrier lets through."""
 
     def __init__(
         self,
-        session: zenoh.Session,
+        context: DeviceContext,
         device: str,
         model: Model,
         barrier: OracleBarrier,
-        publish_event: Callable[[Event], None],
+        *,
+        query_config: bool,
     ) -> None:
-        self.device = device
-        self.model = model
+        session, inbox = context.session, context.inbox
         self.config: DeviceConfig | None = None
         self.algorithm = effective_algorithm(model, None)
         self.state = InferenceState(model.ensemble, self.algorithm)
@@ -76,23 +69,31 @@ class DeviceInference:
         self.alignment: AlignmentModel | None = model.alignment
         self.barrier = barrier
         self.pending: deque[FeatureVector] = deque()
-        self.wants_model = False  # the worker starts a model query when set
-        self._publish_event = publish_event
         self._learners = TypedPublisher(
             session, keys.learners(device), LearnerOutputs, Delivery.DATA_STREAM
         )
         self._intents = TypedPublisher(
             session, keys.intent(device), IntentMessage, Delivery.CONTROL_STREAM
         )
-        self._queryable = ModelQueryable(session, device, announcement_of(model, device))
         self._acks = AcknowledgementPublisher(session, SERVICE, device)
+        super().__init__(context, device, model)
+        # Config and oracle status before features when input queues up: they apply from
+        # the next tick on.
+        urgent = Precedence.URGENT
+        configs = inbox.subscribe(
+            keys.config(device), DeviceConfig, self.on_config, precedence=urgent
+        )
+        inbox.subscribe(keys.oracle_status(device), OracleStatus, self.on_status, precedence=urgent)
+        inbox.subscribe(keys.features(device), FeatureVector, self.on_features)
+        if query_config:
+            context.query_config(device, configs)
 
     @property
     def config_version(self) -> int:
         return 0 if self.config is None else self.config.config_version
 
     def close(self) -> None:
-        self._queryable.close()
+        super().close()
         self._learners.close()
         self._intents.close()
         self._acks.close()
@@ -124,18 +125,17 @@ class DeviceInference:
     def on_status(self, received: Received[OracleStatus]) -> None:
         self.barrier.status(received.message.seq, received.message.model_version)
 
-    def on_model(self, received: Received[ModelAnnouncement]) -> None:
+    def on_model(self, received: Received[ModelAnnouncement], _origin: Origin) -> None:
         announcement = received.message
         try:
-            switch = model_switch(self.model, announcement)
+            switch = self.take(announcement)
         except InputRejectedError as rejected:
             self._acks.model_rejected(announcement, rejected)
             raise
         if switch is None:
             return  # our own version, or an older one answered by a lagging queryable
         model, recalibrated = switch.model, switch.recalibration
-        self.switch_to(switch, announcement)
-        self.event(
+        self.events.event(
             "model_adopted",
             "info",
             f"model version {model.version} in force from the next tick "
@@ -150,43 +150,30 @@ class DeviceInference:
         )
         self._acks.model_adopted(model)
 
-    def switch_to(self, switch: ModelSwitch, announcement: ModelAnnouncement) -> None:
+    def switched(self, switch: ModelSwitch) -> None:
         """Adopt a newer model of the same lineage, or restart with a recalibration: a new
         ensemble on a new standardisation shares no filter history with the old one."""
         model = switch.model
-        if not switch.recalibration:
-            self.adopt(model, announcement)
-            return
-        self.model = model
         self.alignment = model.alignment
         self.algorithm = effective_algorithm(model, self.config)
-        self.state = InferenceState(model.ensemble, self.algorithm)
-        self._queryable.update(announcement)
-
-    def adopt(self, model: Model, announcement: ModelAnnouncement) -> None:
-        """Switch to a newer, compatible ``model`` between ticks (checked by the caller)."""
-        self.state.adopt(model.ensemble)
-        self.model = model
-        self.alignment = model.alignment
-        self.algorithm = effective_algorithm(model, self.config)
-        self._queryable.update(announcement)
+        if switch.recalibration:
+            self.state = InferenceState(model.ensemble, self.algorithm)
+        else:
+            self.state.adopt(model.ensemble)
 
     def on_config(self, received: Received[DeviceConfig]) -> None:
         config = received.message
-        if config.config_version == self.config_version:
+        try:
+            newer = is_newer_config(config, self.config_version)
+        except InputRejectedError as rejected:
+            self._acks.config_rejected(config, rejected)
+            raise
+        if not newer:
             self._acks.config_applied(config)  # its deployer waits, if a query reply came first
             return  # the same config again (a query reply and a put of it, say)
-        if config.config_version < self.config_version:
-            rejected = InputRejectedError(
-                "stale_config_version",
-                f"config_version {config.config_version} is older than the applied "
-                f"{self.config_version}",
-            )
-            self._acks.config_rejected(config, rejected)
-            raise rejected
         self.config = config
         self.algorithm = effective_algorithm(self.model, config)
-        self.event(
+        self.events.event(
             "config_applied",
             "info",
             f"config version {config.config_version} in force from the next tick",
@@ -245,24 +232,10 @@ class DeviceInference:
 
     def _report(self, verdict: Verdict) -> None:
         if verdict.fetch_model:
-            self.wants_model = True
-        for event in verdict.events:
-            self.event(event.kind, event.severity, event.text, **event.details)
-
-    def event(self, kind: str, severity: Severity, text: str, **details: Any) -> None:
-        log = logger.warning if severity != "info" else logger.info
-        log("%s: %s: %s", self.device, kind, text)
-        self._publish_event(
-            Event(
-                device=self.device,
-                service=SERVICE,
-                kind=kind,
-                severity=severity,
-                text=text,
-                wall_time_ns=time.time_ns(),
-                details=details,
-            )
-        )
+            # The oracle named a model version that never arrived: ask for it.
+            self.follower.query(attempts=3)
+        for notice in verdict.events:
+            self.events.publish(notice)
 
 
 def barrier_for(model: Model, *, oracle_wait_ms: float, lockstep: bool) -> OracleBarrier:

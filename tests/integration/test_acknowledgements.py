@@ -13,6 +13,7 @@ import httpx
 import zenoh
 
 from orthosis.model.model_file import Model, load_model
+from orthosis.model.model_lineage import announcement_of, model_fingerprint
 from orthosis.wire import keys
 from orthosis.wire.messages import (
     AcknowledgedConfig,
@@ -23,7 +24,7 @@ from orthosis.wire.messages import (
     encode,
 )
 from orthosis_services.bus import Delivery, Presence, publish
-from orthosis_services.bus.model_source import ModelQueryable, announcement_of, model_fingerprint
+from orthosis_services.bus.model_source import ModelQueryable
 from tests.integration.conftest import Collect, Collector, StartService
 from tests.integration.control_plane_harness import (
     DEVICE,

@@ -11,6 +11,7 @@ import pytest
 from orthosis.algorithm.methods import train
 from orthosis.errors import InvalidInputError
 from orthosis.intents import Intent
+from orthosis.model.model_lineage import announcement_of, model_fingerprint
 from orthosis.wire.messages import (
     AcknowledgedConfig,
     AcknowledgedModel,
@@ -22,7 +23,6 @@ from orthosis.wire.messages import (
 )
 from orthosis.wire.topic_schemas import schema_of_topic
 from orthosis_services.bus.acknowledgements import document_fingerprint
-from orthosis_services.bus.model_source import announcement_of, model_fingerprint
 from orthosis_services.control_plane.confirmations import (
     Expectation,
     judge_config,
