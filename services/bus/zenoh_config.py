@@ -58,7 +58,7 @@ class BusSettings(BaseSettings):
     multicast_scouting: bool = Field(False, description="enable multicast scouting")
     config_file: Path | None = Field(
         None,
-        description="Zenoh JSON5 config file used as the base (TLS, ACL, ...)",
+        description="Zenoh JSON5 config file used as the base, e.g. for TLS or access control",
         json_schema_extra=cli_flag("--zenoh-config", metavar="FILE"),
     )
 
