@@ -3,20 +3,14 @@ over a real router the inbox, typed publishing, presence, start-up queries and t
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
 import queue
-import signal
 import threading
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import pytest
 import zenoh
 
-from orthosis.intents import Intent
 from orthosis.wire import keys
 from orthosis.wire.messages import (
     Event,
@@ -28,215 +22,7 @@ from orthosis.wire.messages import (
 )
 from orthosis_services import bus
 from tests.integration.conftest import Collector, client_config, free_port
-
-MS = 1_000_000
-
-
-def intent(seq: int, *, device: str = "d1", sensor_time_ns: int | None = None) -> IntentMessage:
-    return IntentMessage(
-        device=device,
-        seq=seq,
-        sensor_time_ns=seq * 10 * MS if sensor_time_ns is None else sensor_time_ns,
-        intent=Intent.OPEN,
-        ensemble_probabilities=[0.1, 0.8, 0.1],
-        model_version=1,
-        config_version=0,
-    )
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now_ns = 0
-
-    def __call__(self) -> int:
-        return self.now_ns
-
-
-# --- settings and zenoh.Config ----------------------------------------------------------
-
-
-def parse_bus_args(argv: list[str]) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(argument_default=argparse.SUPPRESS)
-    bus.add_service_arguments(parser)
-    return parser.parse_args(argv)
-
-
-def test_defaults_connect_a_client_to_the_local_router(monkeypatch: pytest.MonkeyPatch) -> None:
-    for name in list(os.environ):
-        if name.startswith("ORTHOSIS_ZENOH_"):
-            monkeypatch.delenv(name)
-    settings = bus.bus_settings_from_args(parse_bus_args([]))
-    config = bus.make_zenoh_config(settings)
-    assert json.loads(config.get_json("mode")) == "client"
-    assert json.loads(config.get_json("connect/endpoints")) == [bus.DEFAULT_ENDPOINT]
-    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
-
-
-def test_a_router_connects_nowhere_by_default() -> None:
-    settings = bus.BusSettings(mode="router", listen=["tcp/127.0.0.1:7447"])
-    assert settings.connect_endpoints == []
-    config = bus.make_zenoh_config(settings)
-    assert json.loads(config.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
-
-
-def test_command_line_beats_environment_beats_settings_file(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
-) -> None:
-    settings_file = tmp_path / "orthosis.env"
-    settings_file.write_text("ORTHOSIS_ZENOH_MODE=peer\nORTHOSIS_ZENOH_LISTEN=tcp/0.0.0.0:1\n")
-    monkeypatch.setenv("ORTHOSIS_ZENOH_CONNECT", "tcp/10.0.0.1:7447, tcp/10.0.0.2:7447")
-    monkeypatch.setenv("ORTHOSIS_ZENOH_MODE", "client")
-    args = parse_bus_args(["--mode", "router", "--settings-file", str(settings_file)])
-    settings = bus.bus_settings_from_args(args)
-    assert settings.mode == "router"  # command line
-    assert settings.connect == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]  # environment
-    assert settings.listen == ["tcp/0.0.0.0:1"]  # settings file
-
-
-def test_one_settings_file_serves_several_services_but_typos_are_refused(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
-) -> None:
-    settings_file = tmp_path / "orthosis.env"
-    settings_file.write_text("ORTHOSIS_ZENOH_MODE=peer\nORTHOSIS_MOTOR_BRIDGE_DEVICES=d1\n")
-    args = parse_bus_args(["--settings-file", str(settings_file)])
-    assert bus.bus_settings_from_args(args).mode == "peer"
-    monkeypatch.setenv("ORTHOSIS_ZENOH_CONECT", "tcp/127.0.0.1:1")
-    with pytest.raises(bus.UnknownSettingError, match="ORTHOSIS_ZENOH_CONECT"):
-        bus.bus_settings_from_args(args)
-    with pytest.raises(bus.UnknownSettingError, match="does not exist"):
-        bus.load_settings(bus.BusSettings, {}, tmp_path / "missing.env")
-
-
-def test_invalid_bus_settings_are_refused() -> None:
-    with pytest.raises(ValueError, match="proto/address"):
-        bus.BusSettings(connect=["127.0.0.1:7447"])
-    with pytest.raises(ValueError, match="needs at least one connect endpoint"):
-        bus.BusSettings(mode="client", connect=[])
-
-
-# --- sequence guard ---------------------------------------------------------------------
-
-
-def accept(
-    guard: bus.SequenceGuard, stream: str, seq: int, sensor_time_ns: int | None, at_ns: int
-) -> bus.SequenceViolation | None:
-    """What the inbox does with a message its handler accepts: check, then commit."""
-    violation = guard.check(stream, seq, sensor_time_ns, at_ns)
-    if violation is None:
-        guard.commit(stream, seq, sensor_time_ns, at_ns)
-    return violation
-
-
-def test_sequence_guard_rejects_duplicates_reordering_and_time_going_back() -> None:
-    guard = bus.SequenceGuard()
-    assert accept(guard, "k", 5, 50, 0) is None
-    assert accept(guard, "k", 7, 70, 1) is None  # a gap: lossy topics drop samples
-    duplicate = accept(guard, "k", 7, 70, 2)
-    assert duplicate is not None
-    assert duplicate.reason == "duplicate_seq"
-    reordered = accept(guard, "k", 6, 60, 3)
-    assert reordered is not None
-    assert reordered.reason == "out_of_order_seq"
-    backwards = accept(guard, "k", 8, 10, 4)
-    assert backwards is not None
-    assert backwards.reason == "time_went_backwards"
-    assert accept(guard, "other", 1, 0, 5) is None  # streams are independent
-    assert accept(guard, "k", 8, 80, 6) is None
-
-
-def test_sequence_guard_advances_only_on_commit() -> None:
-    guard = bus.SequenceGuard()
-    assert accept(guard, "k", 5, 50, 0) is None
-    assert guard.check("k", 6, 60, 1) is None  # checked, but its handler refused it
-    assert guard.check("k", 6, 60, 2) is None  # so the resend is no duplicate
-    guard.commit("k", 6, 60, 2)
-    duplicate = guard.check("k", 6, 60, 3)
-    assert duplicate is not None
-    assert duplicate.reason == "duplicate_seq"
-    assert guard.check("k", 5, 50, 4) is not None  # older than the committed one
-
-
-def test_sequence_guard_follows_a_restarted_source() -> None:
-    guard = bus.SequenceGuard(resync_after_s=1.0, restart_run=3)
-    assert accept(guard, "k", 1000, None, 0) is None
-    assert accept(guard, "k", 0, None, 1) is not None
-    assert accept(guard, "k", 1, None, 2) is not None
-    assert accept(guard, "k", 2, None, 3) is None  # three in a row: a new numbering
-    assert accept(guard, "k", 3, None, 4) is None
-    assert accept(guard, "k", 1, None, 5) is not None  # the new numbering holds
-    # After a silence longer than resync_after_s, any seq starts the stream again.
-    assert accept(guard, "k", 0, None, 5 + 1_000_000_001) is None
-
-
-def test_a_refused_first_message_of_a_new_numbering_can_be_resent() -> None:
-    guard = bus.SequenceGuard(resync_after_s=1.0, restart_run=2)
-    assert accept(guard, "k", 1000, None, 0) is None
-    assert guard.check("k", 0, None, 2_000_000_000) is None  # after a silence; refused
-    assert accept(guard, "k", 0, None, 2_000_000_001) is None  # its resend
-    assert accept(guard, "k", 1, None, 2_000_000_002) is None
-    assert accept(guard, "k", 0, None, 2_000_000_003) is not None  # the new numbering holds
-
-
-def test_repeated_duplicates_never_look_like_a_restart() -> None:
-    guard = bus.SequenceGuard(restart_run=2)
-    accept(guard, "k", 10, None, 0)
-    assert all(accept(guard, "k", 10, None, t) is not None for t in range(1, 50))
-
-
-# --- rejection reporting ----------------------------------------------------------------
-
-
-def test_invalid_reasons_name_what_was_wrong() -> None:
-    good = encode(intent(1))
-    cases = {
-        b"\xff\xfe": "not_json",
-        b"[1, 2]": "not_json",
-        good.replace(b"0.8", b"NaN"): "non_finite",
-        good.replace(b"[0.1,0.8,0.1]", b"[0.1]"): "wrong_length",
-        good.replace(b'"seq":1,', b""): "missing_field",
-        good.replace(b'"seq":1,', b'"seq":1,"x":0,'): "unknown_field",
-        good.replace(b'"schema_version":1', b'"schema_version":2'): "wrong_schema_version",
-        good.replace(b'"intent":1', b'"intent":9'): "invalid_value",
-    }
-    for payload, reason in cases.items():
-        assert bus.rejections.invalid_reason(IntentMessage, payload) == reason, payload
-
-
-def test_reporter_counts_everything_but_rate_limits_events() -> None:
-    clock, events = FakeClock(), list[Event]()
-    reporter = bus.RejectionReporter("svc", events.append, min_interval_s=1.0, clock_ns=clock)
-    for _ in range(10):
-        reporter.reject("d1", "intent", "not_json", "bad")
-    reporter.reject("d1", "intent", "non_finite", "nan")  # another reason: its own event
-    assert reporter.counter.total(device="d1", reason="not_json") == 10
-    assert reporter.counter.total(device="d1") == 11
-    assert [(e.details["reason"], e.details["count"]) for e in events] == [
-        ("not_json", 1),
-        ("non_finite", 1),
-    ]
-    reporter.flush()
-    assert len(events) == 2  # the interval has not passed yet
-    clock.now_ns = 1_000_000_000
-    reporter.flush()
-    summary = events[-1]
-    assert summary.details == {
-        "topic": "intent",
-        "reason": "not_json",
-        "count": 10,
-        "suppressed": 8,
-    }
-    assert "8 more like it suppressed" in summary.text
-    reporter.flush()
-    assert len(events) == 3  # nothing more to report
-
-
-def test_reporter_without_a_device_counts_and_logs_only() -> None:
-    events = list[Event]()
-    reporter = bus.RejectionReporter("svc", events.append)
-    reporter.reject(None, "intent", "unknown_device", "bad key")
-    assert reporter.counter.snapshot() == {bus.RejectionKey("?", "intent", "unknown_device"): 1}
-    assert events == []
-
+from tests.message_builders import intent_message
 
 # --- over a real router -----------------------------------------------------------------
 
@@ -311,7 +97,7 @@ def harness(router_endpoint: str, session: zenoh.Session) -> Any:
 
 def test_inbox_hands_valid_messages_to_the_worker_thread(harness: InboxHarness) -> None:
     for seq in (1, 2, 3):
-        harness.publisher.put(encode(intent(seq)))
+        harness.publisher.put(encode(intent_message(seq)))
     harness.dispatch_until(lambda: len(harness.received) == 3)
     assert [r.message.seq for r in harness.received] == [1, 2, 3]
     assert harness.handler_threads == {threading.get_ident()}
@@ -322,10 +108,10 @@ def test_inbox_hands_valid_messages_to_the_worker_thread(harness: InboxHarness) 
 def test_inbox_rejects_bad_input_and_keeps_going(harness: InboxHarness) -> None:
     bad = [
         b"nonsense",
-        encode(intent(1)).replace(b"0.8", b"Infinity"),
-        encode(intent(2, device="d2")),
+        encode(intent_message(1)).replace(b"0.8", b"Infinity"),
+        encode(intent_message(2, device="d2")),
     ]
-    for payload in [*bad, encode(intent(20))]:
+    for payload in [*bad, encode(intent_message(20))]:
         harness.publisher.put(payload)
     harness.dispatch_until(lambda: any(r.message.seq == 20 for r in harness.received))
     assert [r.message.seq for r in harness.received] == [20]
@@ -337,7 +123,7 @@ def test_inbox_rejects_bad_input_and_keeps_going(harness: InboxHarness) -> None:
 
 def test_a_message_the_handler_refused_does_not_consume_its_seq(harness: InboxHarness) -> None:
     for seq in (12, 13, 13, 13, 12, 14):  # 13 is refused once, then resent twice
-        harness.publisher.put(encode(intent(seq)))
+        harness.publisher.put(encode(intent_message(seq)))
     harness.dispatch_until(lambda: any(r.message.seq == 14 for r in harness.received))
     assert [r.message.seq for r in harness.received] == [12, 13, 14]
     counts = {key.reason: n for key, n in harness.reporter.counter.snapshot().items()}
@@ -393,13 +179,13 @@ def test_urgent_input_is_handled_first_and_overflow_is_counted(
             lambda r: order.append("override"),
             precedence=bus.Precedence.URGENT,
         )
-        normal.offer(keys.intent("d1"), encode(intent(1)))
-        normal.offer(keys.intent("d1"), encode(intent(2)))
+        normal.offer(keys.intent("d1"), encode(intent_message(1)))
+        normal.offer(keys.intent("d1"), encode(intent_message(2)))
         urgent.offer(
             keys.override("d1"),
             encode(Override(device="d1", seq=1, pressed=True, wall_time_ns=0)),
         )
-        normal.offer(keys.intent("d1"), encode(intent(3)))  # the queue is full
+        normal.offer(keys.intent("d1"), encode(intent_message(3)))  # the queue is full
         assert inbox.dispatch(0.0) == 3
     assert order == ["override", "intent", "intent"]
     assert reporter.counter.total(reason="inbox_full") == 1
@@ -415,7 +201,7 @@ def test_typed_publisher_uses_the_delivery_class(
             other, keys.motor_state("d1"), MotorState, bus.Delivery.DATA_STREAM
         )
         with pytest.raises(TypeError, match="publishes MotorState"):
-            publisher.put(intent(1))  # type: ignore[arg-type]  # the point of the test
+            publisher.put(intent_message(1))  # type: ignore[arg-type]  # the point of the test
         state = MotorState(
             device="d1", seq=0, sensor_time_ns=0, position_counts=1.0, velocity_counts_per_s=0.0,
             command=0, holding=True, override_pressed=False, wall_time_ns=0,
@@ -500,12 +286,3 @@ def test_run_service_exit_codes(router_endpoint: str) -> None:
     assert bus.run_service("failing", settings, fails) == 1
     nowhere = bus.BusSettings(connect=[f"tcp/127.0.0.1:{free_port()}"])
     assert bus.run_service("lonely", nowhere, stops_itself) == 1
-
-
-def test_sigterm_sets_the_stop_event_and_handlers_are_restored() -> None:
-    before = signal.getsignal(signal.SIGTERM)
-    stop = threading.Event()
-    with bus.stop_on_signals(stop):
-        os.kill(os.getpid(), signal.SIGTERM)
-        assert stop.wait(5.0)
-    assert signal.getsignal(signal.SIGTERM) is before
