@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +45,8 @@ CROSSFADE_SAMPLES = round(CROSSFADE_S * RAW_EMG_RATE_HZ)  # 40
 RAW_FEATURE_SPEC = FeatureSpec(emg_kind="raw")
 # Samples per 100 Hz tick; the tick grid and the 200 Hz samples coincide every 2nd sample.
 SAMPLES_PER_TICK = 2
+#: A raw Myo EMG value is a signed byte, whatever width a dataset stores it in.
+INT8_RANGE = (-128, 127)
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,6 +88,17 @@ class Repetition:
     rest: Hold
     open: Hold
     close: Hold
+
+
+def first_outside_raw_range(values: NDArray[np.integer[Any]]) -> tuple[int, int] | None:
+    """(row, column) of the first value of ``values`` (n, 8) outside ``INT8_RANGE``, or None
+    when every value is a raw EMG value; the readers name that place in their error."""
+    low, high = INT8_RANGE
+    outside = np.argwhere((values < low) | (values > high))
+    if outside.size == 0:
+        return None
+    row, column = (int(index) for index in outside[0])
+    return row, column
 
 
 def protocol_holds(repetitions: Sequence[Repetition]) -> list[Hold]:

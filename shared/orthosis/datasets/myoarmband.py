@@ -21,7 +21,14 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis.datasets.gesture_streams import Hold, Repetition, protocol_holds, stream_recording
+from orthosis.datasets.gesture_streams import (
+    INT8_RANGE,
+    Hold,
+    Repetition,
+    first_outside_raw_range,
+    protocol_holds,
+    stream_recording,
+)
 from orthosis.errors import InvalidInputError
 from orthosis.features.feature_stage import EMG_CHANNELS
 from orthosis.intents import Intent
@@ -32,7 +39,6 @@ CLOSE_GESTURE = 5
 OPEN_GESTURE = 6
 GESTURES_PER_CYCLE = 7
 CYCLES = (0, 1, 2, 3)
-INT8_RANGE = (-128, 127)
 _BYTES_PER_VALUE = 2
 
 
@@ -59,13 +65,11 @@ def read_myoarmband_dat(path: str | os.PathLike[str]) -> NDArray[np.int16]:
             f"samples ({values.size % EMG_CHANNELS} left over; truncated?)"
         )
     frames = values.reshape(-1, EMG_CHANNELS)
-    low, high = INT8_RANGE
-    outside = (frames < low) | (frames > high)
-    if np.any(outside):
-        sample, channel = (int(i) for i in np.argwhere(outside)[0])
+    if (outside := first_outside_raw_range(frames)) is not None:
+        sample, channel = outside
         raise InvalidInputError(
             f"{file}: sample {sample}, channel {channel}: {int(frames[sample, channel])} is "
-            f"outside the raw EMG range {low}..{high}"
+            f"outside the raw EMG range {INT8_RANGE[0]}..{INT8_RANGE[1]}"
         )
     return frames.astype(np.int16)
 

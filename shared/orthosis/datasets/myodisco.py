@@ -34,10 +34,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orthosis.datasets.gesture_streams import (
+    INT8_RANGE,
     Hold,
     Repetition,
     activation,
     active_span,
+    first_outside_raw_range,
     protocol_holds,
     stream_recording,
 )
@@ -52,7 +54,6 @@ REST_CLASS = 9
 CLASS_INTENTS = {REST_CLASS: Intent.RELAX, OPEN_CLASS: Intent.OPEN, CLOSE_CLASS: Intent.CLOSE}
 ACTIVE_FACTOR = 3.0
 MAX_GAP_SAMPLES = 20  # 0.1 s at 200 Hz
-INT8_RANGE = (-128, 127)
 FILE_PATTERN = re.compile(r"R_(\d+)_C_(\d+)_EMG\.csv")
 
 
@@ -73,13 +74,11 @@ def read_myodisco_csv(path: str | os.PathLike[str]) -> NDArray[np.int8]:
         values = np.array(rows, dtype=np.int64)
     except (ValueError, OverflowError):
         values = _parse_cell_by_cell(file, rows)
-    low, high = INT8_RANGE
-    outside = (values < low) | (values > high)
-    if np.any(outside):
-        i, j = (int(index) for index in np.argwhere(outside)[0])
+    if (outside := first_outside_raw_range(values)) is not None:
+        i, j = outside
         raise InvalidInputError(
             f"{file}: row {i + 1}, column {j + 1}: {rows[i][j]!r} is outside "
-            f"the raw EMG range {low}..{high}"
+            f"the raw EMG range {INT8_RANGE[0]}..{INT8_RANGE[1]}"
         )
     return values.astype(np.int8)
 
