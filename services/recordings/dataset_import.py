@@ -30,20 +30,12 @@ from orthosis.datasets.recording_source import SourceSelector, parse_source
 from orthosis.errors import InvalidInputError
 from orthosis.intents import Intent
 from orthosis.wire import keys
-from orthosis.wire.keys import Modality
-from orthosis.wire.messages import (
-    EmgSample,
-    JointAngleSample,
-    LabelSample,
-    MotorPositionSample,
-    PressureSample,
-    SensorMessage,
-    encode,
-)
+from orthosis.wire.messages import encode
 from orthosis_services.gateway.csv_source import CsvSource
 from orthosis_services.gateway.sources import EmgReading, LabelReading, Reading
 from orthosis_services.recorder.recording_file import RecorderError, RecordingFile, create_output
 from orthosis_services.recordings.errors import RecordingsError
+from orthosis_services.recordings.sensor_readings import reading_message
 
 IMPORTER = f"orthosis-import {orthosis.__version__}"
 _CHUNK_SIZE_BYTES = 1024 * 1024  # an import is not crash-prone: large chunks read faster
@@ -108,22 +100,6 @@ def _within(readings: Iterator[Reading], seconds: tuple[float, float]) -> Iterat
     for reading in readings:
         if start_ns <= reading.sensor_time_ns < end_ns:
             yield reading
-
-
-def reading_message(device: str, seq: int, reading: Reading) -> tuple[str, SensorMessage]:
-    """A reading as the gateway publishes it: its key and message."""
-    common = {"device": device, "seq": seq, "sensor_time_ns": reading.sensor_time_ns}
-    if isinstance(reading, EmgReading):
-        emg = EmgSample(**common, kind=reading.kind, emg=list(reading.emg))
-        return keys.sensor(device, Modality.EMG), emg
-    if isinstance(reading, LabelReading):
-        return keys.label(device), LabelSample(**common, intent=reading.intent)
-    key = keys.sensor(device, reading.modality)
-    if reading.modality == Modality.MOTOR:
-        return key, MotorPositionSample(**common, motor_position_counts=reading.value)
-    if reading.modality == Modality.IMU:
-        return key, JointAngleSample(**common, joint_angle_rad=reading.value)
-    return key, PressureSample(**common, pressure_n=reading.value)
 
 
 def import_source(source: str, output: Path, *, device: str) -> ImportResult:

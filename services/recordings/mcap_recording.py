@@ -83,6 +83,17 @@ def sensor_track(contents: McapContents, device: str) -> SensorTrack:
     return SensorTrack(device, tuple(decoded))
 
 
+def push_held_sample(assembler: FeatureAssembler, message: SensorMessage) -> None:
+    """Hand a motor, joint-angle or pressure sample to ``assembler``; other messages (EMG,
+    labels) need more than a push and are left to the caller."""
+    if isinstance(message, MotorPositionSample):
+        assembler.push_motor(message.sensor_time_ns, message.motor_position_counts)
+    elif isinstance(message, JointAngleSample):
+        assembler.push_joint_angle(message.sensor_time_ns, message.joint_angle_rad)
+    elif isinstance(message, PressureSample):
+        assembler.push_pressure(message.sensor_time_ns, message.pressure_n)
+
+
 def track_recording(track: SensorTrack, name: str) -> Recording:
     """The 100 Hz feature ticks (unstandardised) and their labels, as the live feature stage
     with every present modality computes them. Each tick's label is the one in force at its
@@ -107,15 +118,11 @@ def track_recording(track: SensorTrack, name: str) -> Recording:
                 for tick in assembler.push_emg(message.sensor_time_ns, message.emg):
                     tick_times.append(tick.tick_time_ns)
                     rows.append(tick.features)
-            elif isinstance(message, MotorPositionSample):
-                assembler.push_motor(message.sensor_time_ns, message.motor_position_counts)
-            elif isinstance(message, JointAngleSample):
-                assembler.push_joint_angle(message.sensor_time_ns, message.joint_angle_rad)
-            elif isinstance(message, PressureSample):
-                assembler.push_pressure(message.sensor_time_ns, message.pressure_n)
             elif isinstance(message, LabelSample):
                 label_times.append(message.sensor_time_ns)
                 label_values.append(int(message.intent))
+            else:
+                push_held_sample(assembler, message)
     except InvalidInputError as error:
         raise RecordingsError(f"recording {name!r}: {error}") from None
     if not rows:

@@ -7,38 +7,9 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterator
 
-from orthosis.wire.keys import Modality
-from orthosis.wire.messages import (
-    EmgSample,
-    JointAngleSample,
-    LabelSample,
-    MotorPositionSample,
-    PressureSample,
-    SensorMessage,
-)
-from orthosis_services.gateway.sources import (
-    EmgReading,
-    LabelReading,
-    Reading,
-    ScalarReading,
-    SourceReport,
-)
+from orthosis_services.gateway.sources import EmgReading, Reading, SourceReport
 from orthosis_services.recordings.mcap_recording import SensorTrack
-
-
-def reading_of(message: SensorMessage) -> Reading:
-    """The gateway reading a recorded sensor or label message came from."""
-    time_ns = message.sensor_time_ns
-    if isinstance(message, EmgSample):
-        return EmgReading(time_ns, message.kind, tuple(message.emg))
-    if isinstance(message, LabelSample):
-        return LabelReading(time_ns, message.intent)
-    if isinstance(message, MotorPositionSample):
-        return ScalarReading(time_ns, Modality.MOTOR, message.motor_position_counts)
-    if isinstance(message, JointAngleSample):
-        return ScalarReading(time_ns, Modality.IMU, message.joint_angle_rad)
-    assert isinstance(message, PressureSample)
-    return ScalarReading(time_ns, Modality.PRESSURE, message.pressure_n)
+from orthosis_services.recordings.sensor_readings import reading_of
 
 
 class RecordedSource:

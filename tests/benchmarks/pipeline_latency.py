@@ -47,6 +47,7 @@ from orthosis.wire.messages import (
 )
 from orthosis_services.bus import BusSettings, make_zenoh_config, wait_for_presence
 from orthosis_services.launcher.process_group import ChildSpec, ProcessGroup, RestartPolicy
+from orthosis_services.recordings.mcap_recording import push_held_sample
 from tests.integration.conftest import free_port
 
 DEVICE = "bench1"
@@ -117,12 +118,8 @@ def in_process_baseline(model: Model, streams: SimulatedStreams) -> list[float]:
                 command = next_motor_command(out.intent, command)
             if ticks:
                 latencies.append((time.perf_counter_ns() - started) / 1000)
-        elif isinstance(message, MotorPositionSample):
-            assembler.push_motor(message.sensor_time_ns, message.motor_position_counts)
-        elif isinstance(message, JointAngleSample):
-            assembler.push_joint_angle(message.sensor_time_ns, message.joint_angle_rad)
-        elif isinstance(message, PressureSample):
-            assembler.push_pressure(message.sensor_time_ns, message.pressure_n)
+        else:
+            push_held_sample(assembler, message)
     return latencies[WARM_UP_TICKS:]
 
 
