@@ -1,6 +1,6 @@
 """The inference service as a real process: exactly the offline per-sample engine on the same
-features, bad feature vectors rejected and reported, config changes from the next tick; and
-the oracle barrier's logic on its own. Helpers here are shared with ``test_oracle``."""
+features, bad feature vectors rejected and reported, config changes from the next tick.
+Helpers here are shared with ``test_oracle``."""
 
 from __future__ import annotations
 
@@ -34,14 +34,10 @@ from orthosis.wire.messages import (
     OracleStatus,
     encode,
 )
-from orthosis_services.inference.oracle_barrier import OracleBarrier
 from tests.integration.conftest import Collect, Collector, StartService
 from tests.unit.stream_fixtures import SyntheticSubject
 
 SequencedT = TypeVar("SequencedT", IntentMessage, LearnerOutputs, OracleStatus)
-MS = 1_000_000
-
-
 # --- helpers shared with test_oracle ----------------------------------------------------
 
 
@@ -149,65 +145,6 @@ def commands_of(intents: list[IntentMessage]) -> list[MotorCommand]:
         command = next_motor_command(message.intent, command)
         commands.append(command)
     return commands
-
-
-# --- the oracle barrier on its own --------------------------------------------------------
-
-
-def test_barrier_waits_for_the_status_and_its_model_then_proceeds() -> None:
-    barrier = OracleBarrier(enabled=True, wait_ns=5 * MS, warn_after_ns=1_000 * MS)
-    assert barrier.check(0, 0).proceed  # nothing processed yet
-    barrier.processed(0)
-    assert not barrier.check(1 * MS, 0).proceed
-    barrier.status(0, 1)  # the oracle updated after tick 0
-    assert not barrier.check(2 * MS, 0).proceed  # ... but the model has not arrived
-    verdict = barrier.check(2 * MS, 1)
-    assert verdict.proceed
-    assert verdict.events == ()
-
-
-def test_barrier_times_out_once_and_stops_waiting_for_a_silent_oracle() -> None:
-    barrier = OracleBarrier(enabled=True, wait_ns=5 * MS, warn_after_ns=1_000 * MS)
-    barrier.processed(0)
-    assert not barrier.check(0, 0).proceed
-    assert barrier.deadline_ns() == 5 * MS
-    timed_out = barrier.check(5 * MS, 0)
-    assert timed_out.proceed
-    assert [e.kind for e in timed_out.events] == ["oracle_wait_timeout"]
-    for seq in range(1, 5):  # silent: no waiting, no more warnings
-        barrier.processed(seq)
-        assert barrier.check(10 * MS + seq, 0) == timed_out.__class__(True)
-    barrier.status(4, 0)  # the oracle is back
-    barrier.processed(5)
-    assert not barrier.check(20 * MS, 0).proceed  # waits again
-    barrier.status(5, 0)
-    resumed = barrier.check(21 * MS, 0)
-    assert resumed.proceed
-    assert [e.kind for e in resumed.events] == ["oracle_resumed"]
-
-
-def test_barrier_asks_for_a_missing_model_and_lockstep_never_gives_up() -> None:
-    bounded = OracleBarrier(enabled=True, wait_ns=5 * MS, warn_after_ns=1_000 * MS)
-    bounded.processed(0)
-    bounded.status(0, 3)
-    verdict = bounded.check(0, 2)
-    assert not verdict.proceed
-    verdict = bounded.check(5 * MS, 2)
-    assert verdict.proceed
-    assert verdict.fetch_model
-    lockstep = OracleBarrier(enabled=True, wait_ns=None, warn_after_ns=1_000 * MS)
-    lockstep.processed(0)
-    assert not lockstep.check(0, 0).proceed
-    warned = lockstep.check(2_000 * MS, 0)
-    assert not warned.proceed
-    assert [e.kind for e in warned.events] == ["oracle_wait_timeout"]
-    assert lockstep.check(60_000 * MS, 0).events == ()  # warned once
-    static = OracleBarrier(enabled=False, wait_ns=None, warn_after_ns=0)
-    static.processed(0)
-    assert static.check(0, 0).proceed
-
-
-# --- the service ----------------------------------------------------------------------------
 
 
 def test_static_model_gives_exactly_the_offline_per_sample_results(

@@ -3,7 +3,6 @@ supervision and a clean stop; and the process group it is built on, with real pr
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import re
@@ -345,15 +344,6 @@ def test_up_refuses_unknown_services(launch: Callable[..., Launcher]) -> None:
 
 # --- the whole system ----------------------------------------------------------------------
 
-PIPELINE_MODULES = [
-    "orthosis_services.gateway.cli",
-    "orthosis_services.standardiser.cli",
-    "orthosis_services.inference.cli",
-    "orthosis_services.oracle.cli",
-    "orthosis.sim.simulated_subject",
-]
-MISSING = [name for name in PIPELINE_MODULES if importlib.util.find_spec(name) is None]
-
 
 def in_window(messages: list[Any], start_ns: int, length_ns: int) -> set[int]:
     return {m.seq for m in messages if start_ns <= m.sensor_time_ns < start_ns + length_ns}
@@ -372,7 +362,6 @@ def assert_control_plane_answers(banner: str, device: str) -> None:
     assert httpx.get(f"{url}api/devices", timeout=10.0).status_code == 401
 
 
-@pytest.mark.skipif(bool(MISSING), reason=f"pipeline not complete yet: {MISSING} missing")
 def test_up_brings_the_whole_pipeline_to_100_hz(
     launch: Callable[..., Launcher], connect: Callable[[Launcher], zenoh.Session]
 ) -> None:
