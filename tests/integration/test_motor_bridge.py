@@ -21,7 +21,6 @@ from orthosis.wire import keys
 from orthosis.wire.messages import (
     Event,
     FeatureVector,
-    IntentMessage,
     Message,
     ModelAnnouncement,
     MotorCommandMessage,
@@ -37,28 +36,10 @@ from tests.integration.conftest import (
     client_config,
     free_port,
 )
+from tests.message_builders import intent_message
 
 MS = 1_000_000
 RETRACT, EXTEND = MotorCommand.RETRACT_TENDON, MotorCommand.EXTEND_TENDON
-
-
-def intent(
-    device: str,
-    seq: int,
-    value: Intent,
-    *,
-    sensor_time_ns: int | None = None,
-    version: int = 1,
-) -> IntentMessage:
-    return IntentMessage(
-        device=device,
-        seq=seq,
-        sensor_time_ns=seq * 10 * MS if sensor_time_ns is None else sensor_time_ns,
-        intent=value,
-        ensemble_probabilities=[0.1, 0.8, 0.1],
-        model_version=version,
-        config_version=0,
-    )
 
 
 def put(session: zenoh.Session, key: str, message: Message | bytes) -> None:
@@ -154,7 +135,7 @@ def test_commands_follow_intents(
     expected = [(Intent.RELAX, EXTEND), (Intent.OPEN, RETRACT), (Intent.RELAX, RETRACT)]
     expected += [(Intent.CLOSE, EXTEND), (Intent.OPEN, RETRACT)]
     for seq, (value, command) in enumerate(expected, start=1):
-        put(session, keys.intent("d1"), intent("d1", seq, value))
+        put(session, keys.intent("d1"), intent_message(seq, value))
         message = bridge.command_for(seq)
         assert message.command == command
         assert message.sensor_time_ns == seq * 10 * MS
@@ -179,7 +160,7 @@ def test_bad_intents_are_rejected_reported_and_never_move_the_motor(
 
     # Every bad intent says OPEN: had one been applied, the RELAX after it would retract.
     def edited(old: bytes, new: bytes) -> Callable[[int], bytes]:
-        return lambda seq: _with(encode(intent("d1", seq, Intent.OPEN)), old, new)
+        return lambda seq: _with(encode(intent_message(seq, Intent.OPEN)), old, new)
 
     bad_payloads: list[tuple[str, Callable[[int], bytes]]] = [
         ("not_json", lambda seq: b"{not json"),
@@ -188,8 +169,11 @@ def test_bad_intents_are_rejected_reported_and_never_move_the_motor(
         ("missing_field", edited(b'"intent":1,', b"")),
         ("unknown_field", edited(b'"intent":1,', b'"intent":1,"x":3,')),
         ("wrong_schema_version", edited(b'"schema_version":1', b'"schema_version":9')),
-        ("unknown_device", lambda seq: encode(intent("ghost", seq, Intent.OPEN))),
-        ("unknown_model_version", lambda seq: encode(intent("d1", seq, Intent.OPEN, version=7))),
+        ("unknown_device", lambda seq: encode(intent_message(seq, Intent.OPEN, device="ghost"))),
+        (
+            "unknown_model_version",
+            lambda seq: encode(intent_message(seq, Intent.OPEN, model_version=7)),
+        ),
     ]
     for case, (reason, make_payload) in enumerate(bad_payloads):
         bad_seq, marker_seq = 2 * case + 1, 2 * case + 2
@@ -197,7 +181,7 @@ def test_bad_intents_are_rejected_reported_and_never_move_the_motor(
         event = bridge.event("rejected", reason=reason, topic="intent")
         assert event.severity == "warning"
         assert event.details["count"] == 1
-        put(session, keys.intent("d1"), intent("d1", marker_seq, Intent.RELAX))
+        put(session, keys.intent("d1"), intent_message(marker_seq, Intent.RELAX))
         assert bridge.command_for(marker_seq).command == EXTEND, reason
     assert all(m.command == EXTEND for m in bridge.commands.seen)
     state = bridge.states.expect(lambda s: not s.holding, what="a released motor")
@@ -209,13 +193,13 @@ def test_duplicated_and_out_of_order_seq_are_rejected(
 ) -> None:
     bridge = Bridge(collect, "d1")
     start_bridge(start_service, ["d1"])
-    put(session, keys.intent("d1"), intent("d1", 10, Intent.OPEN))
+    put(session, keys.intent("d1"), intent_message(10, Intent.OPEN))
     assert bridge.command_for(10).command == RETRACT
-    put(session, keys.intent("d1"), intent("d1", 10, Intent.CLOSE))
+    put(session, keys.intent("d1"), intent_message(10, Intent.CLOSE))
     bridge.event("rejected", reason="duplicate_seq")
-    put(session, keys.intent("d1"), intent("d1", 9, Intent.CLOSE))
+    put(session, keys.intent("d1"), intent_message(9, Intent.CLOSE))
     bridge.event("rejected", reason="out_of_order_seq")
-    put(session, keys.intent("d1"), intent("d1", 11, Intent.RELAX))
+    put(session, keys.intent("d1"), intent_message(11, Intent.RELAX))
     # Relax repeats "retract": neither CLOSE was applied.
     assert bridge.command_for(11).command == RETRACT
     assert [m.seq for m in bridge.commands.seen] == [10, 11]
@@ -226,10 +210,10 @@ def test_a_restarted_intent_source_is_followed(
 ) -> None:
     bridge = Bridge(collect, "d1")
     start_bridge(start_service, ["d1"])
-    put(session, keys.intent("d1"), intent("d1", 1000, Intent.OPEN))
+    put(session, keys.intent("d1"), intent_message(1000, Intent.OPEN))
     bridge.command_for(1000)
     for seq in range(5):  # the inference restarted and counts from 0 again
-        put(session, keys.intent("d1"), intent("d1", seq, Intent.CLOSE, sensor_time_ns=seq))
+        put(session, keys.intent("d1"), intent_message(seq, Intent.CLOSE, sensor_time_ns=seq))
     assert bridge.command_for(4).command == EXTEND
 
 
@@ -238,19 +222,19 @@ def test_override_wins_and_release_returns_to_the_classifier(
 ) -> None:
     bridge = Bridge(collect, "d1")
     start_bridge(start_service, ["d1"])
-    put(session, keys.intent("d1"), intent("d1", 1, Intent.CLOSE))
+    put(session, keys.intent("d1"), intent_message(1, Intent.CLOSE))
     assert bridge.command_for(1).command == EXTEND
     put(session, keys.override("d1"), Override(device="d1", seq=1, pressed=True, wall_time_ns=1))
     bridge.event("override_pressed")
     assert bridge.command_for(1, source="override").command == RETRACT
-    put(session, keys.intent("d1"), intent("d1", 2, Intent.CLOSE))
+    put(session, keys.intent("d1"), intent_message(2, Intent.CLOSE))
     assert bridge.command_for(2, source="override").command == RETRACT  # the override wins
     state = bridge.states.expect(lambda s: s.override_pressed, what="override in the state")
     assert state.command == RETRACT
     put(session, keys.override("d1"), Override(device="d1", seq=2, pressed=False, wall_time_ns=2))
     bridge.event("override_released")
     assert bridge.command_for(2, source="override").command == EXTEND
-    put(session, keys.intent("d1"), intent("d1", 3, Intent.OPEN))
+    put(session, keys.intent("d1"), intent_message(3, Intent.OPEN))
     assert bridge.command_for(3).command == RETRACT  # classifier control again
 
 
@@ -259,14 +243,14 @@ def test_watchdog_holds_when_intents_stop(
 ) -> None:
     bridge = Bridge(collect, "d1")
     start_bridge(start_service, ["d1"], "--watchdog-timeout-ms", "100")
-    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN))
+    put(session, keys.intent("d1"), intent_message(1, Intent.OPEN))
     bridge.command_for(1)
     hold = bridge.event("watchdog_hold", clock="wall_time")
     assert hold.severity == "warning"
     held = bridge.command_for(1, source="watchdog")
     assert held.command == RETRACT  # the command the classifier resumes from
     bridge.states.expect(lambda s: s.holding, what="a held motor")
-    put(session, keys.intent("d1"), intent("d1", 2, Intent.RELAX))
+    put(session, keys.intent("d1"), intent_message(2, Intent.RELAX))
     bridge.event("watchdog_release")
     assert bridge.command_for(2).command == RETRACT
 
@@ -277,7 +261,7 @@ def test_sensor_time_watchdog_and_stale_intents(
     bridge = Bridge(collect, "d1")
     # A long wall-time timeout, so that only sensor time can trigger the hold here.
     start_bridge(start_service, ["d1"], "--watchdog-timeout-ms", "1000")
-    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, sensor_time_ns=1_000 * MS))
+    put(session, keys.intent("d1"), intent_message(1, Intent.OPEN, sensor_time_ns=1_000 * MS))
     bridge.command_for(1)
     features = FeatureVector(
         device="d1", seq=1, sensor_time_ns=2_600 * MS, feature_names=["e1"], features=[0.0],
@@ -285,9 +269,9 @@ def test_sensor_time_watchdog_and_stale_intents(
     )  # fmt: skip
     put(session, keys.features("d1"), features)
     bridge.event("watchdog_hold", clock="sensor_time")
-    put(session, keys.intent("d1"), intent("d1", 2, Intent.OPEN, sensor_time_ns=1_100 * MS))
+    put(session, keys.intent("d1"), intent_message(2, Intent.OPEN, sensor_time_ns=1_100 * MS))
     bridge.event("rejected", reason="stale_intent")
-    put(session, keys.intent("d1"), intent("d1", 3, Intent.CLOSE, sensor_time_ns=2_600 * MS))
+    put(session, keys.intent("d1"), intent_message(3, Intent.CLOSE, sensor_time_ns=2_600 * MS))
     assert bridge.command_for(3).command == EXTEND
     assert [m.seq for m in bridge.commands.seen if m.source == "classifier"] == [1, 3]
 
@@ -297,14 +281,14 @@ def test_model_announcements_change_the_accepted_versions(
 ) -> None:
     bridge = Bridge(collect, "d1")
     start_bridge(start_service, ["d1"])
-    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, version=3))
+    put(session, keys.intent("d1"), intent_message(1, Intent.OPEN, model_version=3))
     bridge.event("rejected", reason="unknown_model_version")  # two ahead: rejected at once
     put(session, keys.model("d1"), model_announcement(2))
     accepted = bridge.event("model_accepted")
     assert accepted.details["accepted_model_versions"] == [1, 2]
-    put(session, keys.intent("d1"), intent("d1", 2, Intent.OPEN, version=2))
+    put(session, keys.intent("d1"), intent_message(2, Intent.OPEN, model_version=2))
     assert bridge.command_for(2).model_version == 2
-    put(session, keys.intent("d1"), intent("d1", 3, Intent.OPEN, version=1))
+    put(session, keys.intent("d1"), intent_message(3, Intent.OPEN, model_version=1))
     assert bridge.command_for(3).model_version == 1  # the previous version is still accepted
 
 
@@ -313,14 +297,14 @@ def test_an_intent_that_overtakes_its_model_announcement_waits_for_it(
 ) -> None:
     bridge = Bridge(collect, "d1")
     start_bridge(start_service, ["d1"])
-    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN))
+    put(session, keys.intent("d1"), intent_message(1, Intent.OPEN))
     assert bridge.command_for(1).command == RETRACT
     # Inference adopted version 2 and published with it before the bridge got the announcement.
-    put(session, keys.intent("d1"), intent("d1", 2, Intent.CLOSE, version=2))
+    put(session, keys.intent("d1"), intent_message(2, Intent.CLOSE, model_version=2))
     held = bridge.event("intents_held")
     assert held.details == {"seq": 2, "model_version": 2}
     assert [m.seq for m in bridge.commands.drain()] == []  # the motor did not move on it
-    put(session, keys.intent("d1"), intent("d1", 3, Intent.RELAX, version=2))
+    put(session, keys.intent("d1"), intent_message(3, Intent.RELAX, model_version=2))
     put(session, keys.model("d1"), model_announcement(2))
     accepted = bridge.event("model_accepted")
     assert accepted.details["released_intents"] >= 1  # 3 may come after the announcement
@@ -337,9 +321,9 @@ def test_held_intents_are_rejected_when_their_model_is_never_announced(
 ) -> None:
     bridge = Bridge(collect, "d1")
     start_bridge(start_service, ["d1"], "--watchdog-timeout-ms", "300")
-    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN))
+    put(session, keys.intent("d1"), intent_message(1, Intent.OPEN))
     assert bridge.command_for(1).command == RETRACT
-    put(session, keys.intent("d1"), intent("d1", 2, Intent.CLOSE, version=2))
+    put(session, keys.intent("d1"), intent_message(2, Intent.CLOSE, model_version=2))
     bridge.event("intents_held")
     rejected = bridge.event("rejected", reason="unknown_model_version", count=1)
     assert "not announced within" in rejected.text
@@ -349,7 +333,7 @@ def test_held_intents_are_rejected_when_their_model_is_never_announced(
     assert not any(m.seq == 2 for m in bridge.commands.seen)
     put(session, keys.model("d1"), model_announcement(2))  # too late for seq 2
     assert bridge.event("model_accepted").details["released_intents"] == 0
-    put(session, keys.intent("d1"), intent("d1", 3, Intent.RELAX, version=2))
+    put(session, keys.intent("d1"), intent_message(3, Intent.RELAX, model_version=2))
     assert bridge.command_for(3).command == RETRACT  # CLOSE was never applied
 
 
@@ -361,7 +345,7 @@ def test_a_held_intent_makes_the_bridge_ask_for_its_model_version(
     start_bridge(start_service, ["d1"], "--query-model")
     assert server.next_query() == 1  # the start-up query: nothing newer than the bridge's
     server.version = 2  # the announcement of version 2 never reaches the bridge
-    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, version=2))
+    put(session, keys.intent("d1"), intent_message(1, Intent.OPEN, model_version=2))
     bridge.event("intents_held")
     assert server.next_query() == 2
     command = bridge.command_for(1)
@@ -375,13 +359,13 @@ def test_an_intent_refused_by_the_bridge_can_be_resent_with_its_seq(
 ) -> None:
     bridge = Bridge(collect, "d1")
     start_bridge(start_service, ["d1"])
-    put(session, keys.intent("d1"), intent("d1", 5, Intent.OPEN, version=7))
+    put(session, keys.intent("d1"), intent_message(5, Intent.OPEN, model_version=7))
     bridge.event("rejected", reason="unknown_model_version")
-    put(session, keys.intent("d1"), intent("d1", 5, Intent.OPEN))  # corrected, same seq
+    put(session, keys.intent("d1"), intent_message(5, Intent.OPEN))  # corrected, same seq
     assert bridge.command_for(5).command == RETRACT
-    put(session, keys.intent("d1"), intent("d1", 5, Intent.CLOSE))  # a true duplicate
+    put(session, keys.intent("d1"), intent_message(5, Intent.CLOSE))  # a true duplicate
     bridge.event("rejected", reason="duplicate_seq")
-    put(session, keys.intent("d1"), intent("d1", 6, Intent.RELAX))
+    put(session, keys.intent("d1"), intent_message(6, Intent.RELAX))
     assert bridge.command_for(6).command == RETRACT
     assert [m.seq for m in bridge.commands.seen] == [5, 6]
 
@@ -392,15 +376,15 @@ def test_two_devices_never_mix(
     d1, d2 = Bridge(collect, "d1"), Bridge(collect, "d2")
     start_bridge(start_service, ["d1", "d2"])
     for seq in (1, 2, 3):  # the same seq numbers on both: sequences are per device
-        put(session, keys.intent("d1"), intent("d1", seq, Intent.OPEN))
-        put(session, keys.intent("d2"), intent("d2", seq, Intent.CLOSE))
+        put(session, keys.intent("d1"), intent_message(seq, Intent.OPEN))
+        put(session, keys.intent("d2"), intent_message(seq, Intent.CLOSE, device="d2"))
         assert d1.command_for(seq).command == RETRACT
         assert d2.command_for(seq).command == EXTEND
     put(session, keys.override("d1"), Override(device="d1", seq=1, pressed=True, wall_time_ns=1))
     d1.event("override_pressed")
     put(session, keys.intent("d2"), b"garbage")
     d2.event("rejected", reason="not_json")
-    put(session, keys.intent("d2"), intent("d2", 4, Intent.RELAX))
+    put(session, keys.intent("d2"), intent_message(4, Intent.RELAX, device="d2"))
     assert d2.command_for(4).command == EXTEND  # d1's override does not reach d2
     d1.states.expect(lambda s: s.position_counts > 500, what="d1 retracting")
     d2_state = d2.states.expect(lambda s: not s.holding, what="d2 released")
@@ -457,7 +441,7 @@ def test_a_starting_bridge_asks_the_model_queryable_for_the_current_version(
     start_bridge(start_service, ["d1"], "--query-model")
     accepted = bridge.event("model_accepted")
     assert accepted.details["accepted_model_versions"] == [1, 3]
-    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, version=3))
+    put(session, keys.intent("d1"), intent_message(1, Intent.OPEN, model_version=3))
     assert bridge.command_for(1).model_version == 3
     server.close()
 
@@ -472,9 +456,9 @@ def test_a_starting_bridge_takes_the_newest_versions_of_every_queryable(
         start_bridge(start_service, ["d1"], "--query-model")
         accepted = bridge.event("model_accepted", accepted_model_versions=[3, 4])
         assert accepted.details["model_version"] == 4
-        put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN, version=3))
+        put(session, keys.intent("d1"), intent_message(1, Intent.OPEN, model_version=3))
         assert bridge.command_for(1).model_version == 3
-        put(session, keys.intent("d1"), intent("d1", 2, Intent.OPEN, version=4))
+        put(session, keys.intent("d1"), intent_message(2, Intent.OPEN, model_version=4))
         assert bridge.command_for(2).model_version == 4
         inference.close()
         oracle.close()
@@ -485,7 +469,7 @@ def test_a_killed_bridge_restarts_held_and_follows_intents_again(
 ) -> None:
     bridge = Bridge(collect, "d1")
     process = start_bridge(start_service, ["d1"])
-    put(session, keys.intent("d1"), intent("d1", 1, Intent.OPEN))
+    put(session, keys.intent("d1"), intent_message(1, Intent.OPEN))
     assert bridge.command_for(1).command == RETRACT
     assert process.kill() == -signal.SIGKILL
     assert process.killed
@@ -496,6 +480,6 @@ def test_a_killed_bridge_restarts_held_and_follows_intents_again(
         lambda s: s.wall_time_ns > restarted_ns, what="a state of the restarted bridge"
     )
     assert state.holding
-    put(session, keys.intent("d1"), intent("d1", 2, Intent.CLOSE))
+    put(session, keys.intent("d1"), intent_message(2, Intent.CLOSE))
     assert bridge.command_for(2).command == EXTEND
     assert "restarted" in process.log()

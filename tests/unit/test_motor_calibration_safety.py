@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from orthosis.intents import Intent, MotorCommand
-from orthosis.wire.messages import CalibrationMotorCommand, IntentMessage, Override
+from orthosis.wire.messages import CalibrationMotorCommand, Override
 from orthosis_services.motor_bridge.motor_driver import MotorReading
 from orthosis_services.motor_bridge.safety import (
     Behaviour,
@@ -15,6 +15,7 @@ from orthosis_services.motor_bridge.safety import (
     Outcome,
     SafetySettings,
 )
+from tests.message_builders import intent_message
 
 MS = 1_000_000
 RETRACT, EXTEND = MotorCommand.RETRACT_TENDON, MotorCommand.EXTEND_TENDON
@@ -26,13 +27,6 @@ def command(
     return CalibrationMotorCommand(
         device="d1", calibration_id=calibration_id, seq=seq, active=active, command=motor,
         wall_time_ns=0,
-    )  # fmt: skip
-
-
-def intent(seq: int, which: Intent) -> IntentMessage:
-    return IntentMessage(
-        device="d1", seq=seq, sensor_time_ns=seq * 10 * MS, intent=which,
-        ensemble_probabilities=[0.2, 0.4, 0.4], model_version=1, config_version=0,
     )  # fmt: skip
 
 
@@ -54,7 +48,7 @@ def test_the_protocol_drives_the_motor_and_intents_do_not(safety: MotorSafety) -
     assert started.decision.behaviour == Behaviour(RETRACT, "calibration", hold=False)
     assert kinds(started) == ["calibration_started"]
     assert safety.calibrating
-    during = safety.intent(intent(1, Intent.CLOSE), received_ns=10 * MS, now_ns=10 * MS)
+    during = safety.intent(intent_message(1, Intent.CLOSE), received_ns=10 * MS, now_ns=10 * MS)
     assert during.rejection is None
     assert during.decision is not None
     assert during.decision.behaviour == Behaviour(RETRACT, "calibration", hold=False)
@@ -67,7 +61,7 @@ def test_a_silent_calibration_is_held_then_lapses(safety: MotorSafety) -> None:
     assert kinds(held) == ["watchdog_hold"]
     assert safety.behaviour == Behaviour(RETRACT, "watchdog", hold=True)
     # Intents do not take over while the calibration may still come back.
-    safety.intent(intent(1, Intent.CLOSE), received_ns=200 * MS, now_ns=200 * MS)
+    safety.intent(intent_message(1, Intent.CLOSE), received_ns=200 * MS, now_ns=200 * MS)
     assert safety.behaviour.hold
     resumed = safety.calibration(command(1, EXTEND), received_ns=300 * MS)
     assert resumed.decision is not None
@@ -87,7 +81,7 @@ def test_the_end_holds_until_a_fresh_intent_resumes_from_the_last_command(
     assert kinds(ended) == ["calibration_ended"]
     assert ended.decision is not None
     assert ended.decision.behaviour == Behaviour(RETRACT, "watchdog", hold=True)
-    relax = safety.intent(intent(1, Intent.RELAX), received_ns=20 * MS, now_ns=20 * MS)
+    relax = safety.intent(intent_message(1, Intent.RELAX), received_ns=20 * MS, now_ns=20 * MS)
     assert relax.decision is not None
     assert relax.decision.behaviour == Behaviour(RETRACT, "classifier", hold=False)
 

@@ -17,24 +17,11 @@ from orthosis_services.motor_bridge.safety import (
     Outcome,
     SafetySettings,
 )
+from tests.message_builders import intent_message
 
 MS = 1_000_000
 TIMEOUT = 100 * MS
 RETRACT, EXTEND = MotorCommand.RETRACT_TENDON, MotorCommand.EXTEND_TENDON
-
-
-def intent_message(
-    seq: int, intent: Intent, *, sensor_time_ns: int | None = None, model_version: int = 1
-) -> IntentMessage:
-    return IntentMessage(
-        device="d1",
-        seq=seq,
-        sensor_time_ns=seq * 10 * MS if sensor_time_ns is None else sensor_time_ns,
-        intent=intent,
-        ensemble_probabilities=[0.2, 0.4, 0.4],
-        model_version=model_version,
-        config_version=0,
-    )
 
 
 def override_message(seq: int, *, pressed: bool) -> Override:
