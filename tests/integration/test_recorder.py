@@ -22,28 +22,7 @@ from mcap.summary import Summary
 
 from orthosis.intents import Intent, MotorCommand
 from orthosis.wire import keys
-from orthosis.wire.messages import (
-    CalibrationMotorCommand,
-    Cue,
-    DeviceConfig,
-    EmgSample,
-    Event,
-    FeatureVector,
-    IntentMessage,
-    JointAngleSample,
-    LabelSample,
-    LearnerOutputs,
-    Message,
-    ModelAnnouncement,
-    MotorCommandMessage,
-    MotorPositionSample,
-    MotorState,
-    OracleStatus,
-    Override,
-    PressureSample,
-    decode,
-    encode,
-)
+from orthosis.wire.messages import Event, Message, decode, encode
 from orthosis.wire.topic_schemas import JSON_SCHEMA_DIALECT, TOPIC_SCHEMAS
 from orthosis_services.bus import topic_of
 from tests.integration.conftest import Collect, Collector, StartService
@@ -53,84 +32,91 @@ MS = 1_000_000
 CHUNK_SIZE_BYTES = 16 * 1024  # small, so that even this short recording spans several chunks
 
 
-def stream(
-    device: str, n: int, period_ms: int, make: Callable[[int, int], Message]
-) -> list[Message]:
-    return [make(seq, seq * period_ms * MS) for seq in range(n)]
+Fields = Callable[[int, int], dict[str, Any]]
+
+
+def stream(key: str, n: int, period_ms: int, fields: Fields) -> tuple[str, list[Message]]:
+    """``n`` messages on ``key`` of the schema the core maps its topic to: a topic the map
+    lacks, or fields that are not its schema's, fail here rather than go unrecorded."""
+    schema = TOPIC_SCHEMAS[topic_of(key)]
+    return key, [schema.model_validate(fields(seq, seq * period_ms * MS)) for seq in range(n)]
 
 
 def session_of(device: str) -> dict[str, list[Message]]:
     """A few hundred messages of every topic of one device, keyed by concrete key."""
     d = device
-    ticks: dict[str, list[Message]] = {
-        keys.features(d): stream(d, 100, 10, lambda s, t: FeatureVector(
-            device=d, seq=s, sensor_time_ns=t, feature_names=["e1", "motor"],
-            features=[0.1 * s, -1.0], model_version=0,
-        )),
-        keys.learners(d): stream(d, 50, 10, lambda s, t: LearnerOutputs(
-            device=d, seq=s, sensor_time_ns=t, model_version=0, config_version=0,
-            features=[0.5, 1.5], filtered_probabilities=[[0.2, 0.5, 0.3]], entropies=[0.9],
-        )),
-        keys.intent(d): stream(d, 100, 10, lambda s, t: IntentMessage(
-            device=d, seq=s, sensor_time_ns=t, intent=Intent(s % 3),
-            ensemble_probabilities=[0.2, 0.5, 0.3], model_version=0, config_version=0,
-        )),
-        keys.oracle_status(d): stream(d, 20, 10, lambda s, t: OracleStatus(
-            device=d, seq=s, sensor_time_ns=t, model_version=0, pooled_samples=s,
-            oracle_updates=0,
-        )),
-        keys.motor_command(d): stream(d, 20, 10, lambda s, t: MotorCommandMessage(
-            device=d, seq=s, sensor_time_ns=t, command=MotorCommand(s % 2), source="classifier",
-            model_version=0,
-        )),
-        keys.motor_state(d): stream(d, 20, 10, lambda s, t: MotorState(
-            device=d, seq=s, sensor_time_ns=t, position_counts=10.0 * s,
-            velocity_counts_per_s=100.0, command=MotorCommand.RETRACT_TENDON, holding=False,
-            override_pressed=False, wall_time_ns=time.time_ns(),
-        )),
-    }  # fmt: skip
-    sensors: dict[str, list[Message]] = {
-        keys.sensor(d, keys.Modality.EMG): stream(d, 100, 5, lambda s, t: EmgSample(
-            device=d, seq=s, sensor_time_ns=t, kind="raw", emg=[float(s % 7 - 3)] * 8,
-        )),
-        keys.sensor(d, keys.Modality.IMU): stream(d, 50, 10, lambda s, t: JointAngleSample(
-            device=d, seq=s, sensor_time_ns=t, joint_angle_rad=0.01 * s,
-        )),
-        keys.sensor(d, keys.Modality.PRESSURE): stream(d, 50, 10, lambda s, t: PressureSample(
-            device=d, seq=s, sensor_time_ns=t, pressure_n=0.5,
-        )),
-        keys.sensor(d, keys.Modality.MOTOR): stream(d, 50, 10, lambda s, t: MotorPositionSample(
-            device=d, seq=s, sensor_time_ns=t, motor_position_counts=2.0 * s,
-        )),
-        keys.label(d): stream(d, 20, 10, lambda s, t: LabelSample(
-            device=d, seq=s, sensor_time_ns=t, intent=Intent.OPEN,
-        )),
-    }  # fmt: skip
-    rare: dict[str, list[Message]] = {
-        keys.model(d): [ModelAnnouncement(
-            device=d, model_version=1, oracle_updates=1, sensor_time_ns=500 * MS, tick=50,
-            model={"format": "orthosis-model", "learners": []},
-        )],
-        keys.config(d): [DeviceConfig(device=d, config_version=1)],
-        keys.override(d): [
-            Override(device=d, seq=s, pressed=s == 0, wall_time_ns=time.time_ns()) for s in (0, 1)
-        ],
-        keys.cue(d): [Cue(
-            device=d, calibration_id="c1", seq=0, protocol="practice", step=0, steps=1,
-            condition=3, text="Open your hand", instruction=Intent.OPEN, label=Intent.OPEN,
-            duration_ns=3_000 * MS, sensor_time_ns=100 * MS, wall_time_ns=time.time_ns(),
-        )],
-        keys.calibration_motor(d): [CalibrationMotorCommand(
-            device=d, calibration_id="c1", seq=0, active=True,
-            command=MotorCommand.RETRACT_TENDON, wall_time_ns=time.time_ns(),
-        )],
-        keys.events(d): [
-            Event(device=d, service="test", kind="note", severity="info", text=f"note {i}",
-                  wall_time_ns=time.time_ns(), sensor_time_ns=i * MS if i else None)
-            for i in range(3)
-        ],
-    }  # fmt: skip
-    return {**sensors, **ticks, **rare}
+    ticks = [
+        stream(keys.features(d), 100, 10, lambda s, t: {
+            "device": d, "seq": s, "sensor_time_ns": t, "feature_names": ["e1", "motor"],
+            "features": [0.1 * s, -1.0], "model_version": 0,
+        }),
+        stream(keys.learners(d), 50, 10, lambda s, t: {
+            "device": d, "seq": s, "sensor_time_ns": t, "model_version": 0, "config_version": 0,
+            "features": [0.5, 1.5], "filtered_probabilities": [[0.2, 0.5, 0.3]],
+            "entropies": [0.9],
+        }),
+        stream(keys.intent(d), 100, 10, lambda s, t: {
+            "device": d, "seq": s, "sensor_time_ns": t, "intent": Intent(s % 3),
+            "ensemble_probabilities": [0.2, 0.5, 0.3], "model_version": 0, "config_version": 0,
+        }),
+        stream(keys.oracle_status(d), 20, 10, lambda s, t: {
+            "device": d, "seq": s, "sensor_time_ns": t, "model_version": 0, "pooled_samples": s,
+            "oracle_updates": 0,
+        }),
+        stream(keys.motor_command(d), 20, 10, lambda s, t: {
+            "device": d, "seq": s, "sensor_time_ns": t, "command": MotorCommand(s % 2),
+            "source": "classifier", "model_version": 0,
+        }),
+        stream(keys.motor_state(d), 20, 10, lambda s, t: {
+            "device": d, "seq": s, "sensor_time_ns": t, "position_counts": 10.0 * s,
+            "velocity_counts_per_s": 100.0, "command": MotorCommand.RETRACT_TENDON,
+            "holding": False, "override_pressed": False, "wall_time_ns": time.time_ns(),
+        }),
+    ]  # fmt: skip
+    sensors = [
+        stream(keys.sensor(d, keys.Modality.EMG), 100, 5, lambda s, t: {
+            "device": d, "seq": s, "sensor_time_ns": t, "kind": "raw",
+            "emg": [float(s % 7 - 3)] * 8,
+        }),
+        stream(keys.sensor(d, keys.Modality.IMU), 50, 10, lambda s, t: {
+            "device": d, "seq": s, "sensor_time_ns": t, "joint_angle_rad": 0.01 * s,
+        }),
+        stream(keys.sensor(d, keys.Modality.PRESSURE), 50, 10, lambda s, t: {
+            "device": d, "seq": s, "sensor_time_ns": t, "pressure_n": 0.5,
+        }),
+        stream(keys.sensor(d, keys.Modality.MOTOR), 50, 10, lambda s, t: {
+            "device": d, "seq": s, "sensor_time_ns": t, "motor_position_counts": 2.0 * s,
+        }),
+        stream(keys.label(d), 20, 10, lambda s, t: {
+            "device": d, "seq": s, "sensor_time_ns": t, "intent": Intent.OPEN,
+        }),
+    ]  # fmt: skip
+    rare = [
+        stream(keys.model(d), 1, 0, lambda s, t: {
+            "device": d, "model_version": 1, "oracle_updates": 1, "sensor_time_ns": 500 * MS,
+            "tick": 50, "model": {"format": "orthosis-model", "learners": []},
+        }),
+        stream(keys.config(d), 1, 0, lambda s, t: {"device": d, "config_version": 1}),
+        stream(keys.override(d), 2, 0, lambda s, t: {
+            "device": d, "seq": s, "pressed": s == 0, "wall_time_ns": time.time_ns(),
+        }),
+        stream(keys.cue(d), 1, 0, lambda s, t: {
+            "device": d, "calibration_id": "c1", "seq": 0, "protocol": "practice", "step": 0,
+            "steps": 1, "condition": 3, "text": "Open your hand", "instruction": Intent.OPEN,
+            "label": Intent.OPEN, "duration_ns": 3_000 * MS, "sensor_time_ns": 100 * MS,
+            "wall_time_ns": time.time_ns(),
+        }),
+        stream(keys.calibration_motor(d), 1, 0, lambda s, t: {
+            "device": d, "calibration_id": "c1", "seq": 0, "active": True,
+            "command": MotorCommand.RETRACT_TENDON, "wall_time_ns": time.time_ns(),
+        }),
+        stream(keys.events(d), 3, 1, lambda s, t: {
+            "device": d, "service": "test", "kind": "note", "severity": "info",
+            "text": f"note {s}", "wall_time_ns": time.time_ns(),
+            "sensor_time_ns": t if s else None,
+        }),
+    ]  # fmt: skip
+    return dict([*sensors, *ticks, *rare])
 
 
 def interleaved(published: dict[str, list[Message]]) -> Iterator[tuple[str, Message]]:
