@@ -311,3 +311,8 @@ def start_service(
         if code != 0 and not service_process.killed:
             failures.append(f"{service_process.name} exited with {code}:\n{service_process.log()}")
     assert not failures, "\n".join(failures)
+
+
+# The control-plane fixtures live with their harness; imported here, after everything the
+# harness takes from this module, so that each test module can request them by name.
+from tests.integration.control_plane_harness import model_path, start_control_plane  # noqa: E402, F401

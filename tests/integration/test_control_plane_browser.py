@@ -21,13 +21,9 @@ from tests.integration.control_plane_harness import (
     DEVICE,
     THERAPIST_TOKEN,
     StartControlPlane,
-    model_path,
-    start_control_plane,
     start_pipeline,
 )
 from tests.integration.test_calibration import wait_for_gateway
-
-__all__ = ["model_path", "start_control_plane"]  # fixtures used by the tests below
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")

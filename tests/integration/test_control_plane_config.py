@@ -24,12 +24,8 @@ from tests.integration.control_plane_harness import (
     THERAPIST_TOKEN,
     ControlPlaneProcess,
     StartControlPlane,
-    model_path,
-    start_control_plane,
     start_pipeline,
 )
-
-__all__ = ["model_path", "start_control_plane"]  # fixtures used by the tests below
 
 CHANGED = {"relax": 0.61, "open": 0.72, "close": 0.83}
 

@@ -16,13 +16,9 @@ from tests.integration.control_plane_harness import (
     DEVICE,
     THERAPIST_TOKEN,
     StartControlPlane,
-    model_path,
-    start_control_plane,
     start_pipeline,
 )
 from tests.integration.test_control_plane_config import wait_for_device
-
-__all__ = ["model_path", "start_control_plane"]  # fixtures used by the tests below
 
 SCHEMATHESIS = Path(sys.executable).with_name("schemathesis")
 CHECKS = ",".join(

@@ -29,15 +29,11 @@ from tests.integration.control_plane_harness import (
     DEVICE,
     MONITOR_TOKEN,
     StartControlPlane,
-    model_path,
-    start_control_plane,
     start_pipeline,
 )
 from tests.integration.test_control_plane_config import wait_for_device
 from tests.integration.test_inference import Device, scenario, start_inference
 from tests.integration.test_oracle import offline, start_oracle
-
-__all__ = ["model_path", "start_control_plane"]  # fixtures used by the tests below
 
 AUTO_EVERY = 2
 

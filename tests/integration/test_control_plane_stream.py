@@ -18,13 +18,9 @@ from tests.integration.control_plane_harness import (
     MONITOR_TOKEN,
     StartControlPlane,
     bearer,
-    model_path,
-    start_control_plane,
     start_pipeline,
 )
 from tests.integration.test_control_plane_config import wait_for_device
-
-__all__ = ["model_path", "start_control_plane"]  # fixtures used by the tests below
 
 EVENTS = 30
 
