@@ -81,15 +81,29 @@ class SnapshotRow:
 
 
 @dataclass(frozen=True)
-class AuditRow:
-    id: int
-    wall_time_ns: int
+class AuditEntry:
+    """One change: who (name, role) did what to which device, the state before and after."""
+
     who: str
     role: str
     device: str
     action: str
     before: Any
     after: Any
+
+    def after_dict(self) -> dict[str, Any]:
+        return dict(self.after) if isinstance(self.after, dict) else {"value": self.after}
+
+    def with_after(self, after: Any) -> AuditEntry:
+        return AuditEntry(self.who, self.role, self.device, self.action, self.before, after)
+
+
+@dataclass(frozen=True)
+class AuditRow(AuditEntry):
+    """An entry as stored: numbered, and stamped with the wall time it was written at."""
+
+    id: int
+    wall_time_ns: int
 
 
 _SNAPSHOT_COLUMNS = (
@@ -228,14 +242,14 @@ class Store:
     def audit_entries(
         self, *, device: str | None = None, after_id: int = 0, limit: int = 100
     ) -> list[AuditRow]:
-        query = "SELECT id, wall_time_ns, who, role, device, action, before, after FROM audit"
+        query = "SELECT who, role, device, action, before, after, id, wall_time_ns FROM audit"
         query += " WHERE id > ?" + (" AND device = ?" if device is not None else "")
         parameters: tuple[Any, ...] = (after_id,) if device is None else (after_id, device)
         with self._lock:
             rows = self._connection.execute(query + " ORDER BY id LIMIT ?", (*parameters, limit))
             fetched = rows.fetchall()
         return [
-            AuditRow(r[0], r[1], r[2], r[3], r[4], r[5], json.loads(r[6]), json.loads(r[7]))
+            AuditRow(r[0], r[1], r[2], r[3], json.loads(r[4]), json.loads(r[5]), r[6], r[7])
             for r in fetched
         ]
 
@@ -249,24 +263,6 @@ class Store:
 
     def _transaction(self) -> _Transaction:
         return _Transaction(self._connection)
-
-
-@dataclass(frozen=True)
-class AuditEntry:
-    """One change: who (name, role) did what to which device, the state before and after."""
-
-    who: str
-    role: str
-    device: str
-    action: str
-    before: Any
-    after: Any
-
-    def after_dict(self) -> dict[str, Any]:
-        return dict(self.after) if isinstance(self.after, dict) else {"value": self.after}
-
-    def with_after(self, after: Any) -> AuditEntry:
-        return AuditEntry(self.who, self.role, self.device, self.action, self.before, after)
 
 
 class _Transaction:
