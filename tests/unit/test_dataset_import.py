@@ -19,8 +19,8 @@ from orthosis_services.recordings.errors import RecordingsError
 from orthosis_services.recordings.mcap_reader import read_mcap
 from orthosis_services.recordings.mcap_recording import load_mcap_recording
 from tests.mcap_doctor import assert_doctor_passes
+from tests.real_data import DATA
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 SOURCES = {
     "lab-csv": f"{DATA / 'roam-orthosis' / '2022_09_19' / 'dm_12.csv'}#seconds=0-20",
     "myodisco": f"{DATA / 'myodisco' / 'S1' / 'day1'}#reps=0",

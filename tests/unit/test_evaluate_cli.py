@@ -9,9 +9,8 @@ from pathlib import Path
 
 import pytest
 
-LAB = (
-    Path(__file__).resolve().parents[2].parent / "shared" / "data" / "roam-orthosis" / "2022_12_14"
-)
+from tests.real_data import LAB
+
 HEADER = ",gt,time_elapsed,current_time,current_task," + ",".join(f"emg{i}" for i in range(8))
 
 

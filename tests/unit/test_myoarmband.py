@@ -14,16 +14,14 @@ from orthosis.datasets.gesture_streams import CROSSFADE_SAMPLES
 from orthosis.datasets.myoarmband import classe_index, load_myoarmband_session, read_myoarmband_dat
 from orthosis.errors import InvalidInputError
 from orthosis.studies.evaluation import load_recording
+from tests.real_data import DATA, real_folder
+from tests.unit.dataset_files import synthetic_myoarmband_folder, write_dat
 
-DATA_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-MYOARMBAND = DATA_DIR / "myoarmband"
+MYOARMBAND = DATA / "myoarmband"
 
 
 def session(relative: str) -> Path:
-    path = MYOARMBAND / relative
-    if not path.is_dir():
-        pytest.skip(f"real data not present: {path}")
-    return path
+    return real_folder(MYOARMBAND / relative)
 
 
 def run_lengths(labels: NDArray[np.int8]) -> list[int]:
@@ -96,11 +94,6 @@ def test_cycles_selector_through_load_recording() -> None:
 # --- small files written here ------------------------------------------------------------
 
 
-def write_dat(path: Path, values: NDArray[np.int64]) -> Path:
-    path.write_bytes(np.asarray(values, dtype="<i2").tobytes())
-    return path
-
-
 def test_truncated_and_corrupt_files(tmp_path: Path) -> None:
     good = np.arange(80).reshape(10, 8) - 40
     odd = tmp_path / "classe_0.dat"
@@ -128,23 +121,8 @@ def test_truncated_and_corrupt_files(tmp_path: Path) -> None:
     np.testing.assert_array_equal(read_myoarmband_dat(write_dat(tmp_path / "ok.dat", good)), good)
 
 
-def synthetic_session(folder: Path) -> Path:
-    """Four cycles: neutral noise, open on channels 0-3, close on 4-7, 2 s each."""
-    folder.mkdir()
-    rng = np.random.default_rng(9)
-    for cycle in range(4):
-        for gesture in (0, 5, 6):
-            values = rng.normal(0.0, 2.0, (400, 8))
-            if gesture:
-                channels = slice(0, 4) if gesture == 6 else slice(4, 8)
-                values[:, channels] = rng.normal(0.0, 30.0, (400, 4))
-            clipped = np.clip(np.round(values), -128, 127).astype(np.int64)
-            write_dat(folder / f"classe_{classe_index(gesture, cycle)}.dat", clipped)
-    return folder
-
-
 def test_session_errors_name_the_folder(tmp_path: Path) -> None:
-    folder = synthetic_session(tmp_path / "Test0")
+    folder = synthetic_myoarmband_folder(tmp_path / "Test0", np.random.default_rng(9), 400)
     with pytest.raises(InvalidInputError, match=r"Test0: cycle 4 is not one of \[0, 1, 2, 3\]"):
         load_recording(f"{folder}#cycles=4")
     with pytest.raises(InvalidInputError, match="selector 'reps' does not apply"):

@@ -17,16 +17,13 @@ from orthosis.datasets.myodisco import ACTIVE_FACTOR, load_myodisco_session, rea
 from orthosis.errors import InvalidInputError
 from orthosis.intents import Intent
 from orthosis.studies.evaluation import load_recording
+from tests.real_data import DATA, real_folder
 
-DATA_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-MYODISCO = DATA_DIR / "myodisco"
+MYODISCO = DATA / "myodisco"
 
 
 def session(relative: str) -> Path:
-    path = MYODISCO / relative
-    if not path.is_dir():
-        pytest.skip(f"real data not present: {path}")
-    return path
+    return real_folder(MYODISCO / relative)
 
 
 def independent_read(path: Path) -> NDArray[np.float64]:

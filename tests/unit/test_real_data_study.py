@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 from orthosis.algorithm.methods import parse_method
-from orthosis.datasets.myoarmband import classe_index
 from orthosis.datasets.recording_source import parse_index_ranges, parse_source
 from orthosis.errors import InvalidInputError
 from orthosis.studies.evaluation import EvaluationRow, evaluate, load_recording, summarise
@@ -29,8 +28,9 @@ from orthosis.studies.real_data_study import (
     summarise_rows,
 )
 from orthosis_services.cli import study_command
+from tests.real_data import DATA
+from tests.unit.dataset_files import synthetic_myoarmband_folder
 
-DATA_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 HEADER = ",gt,time_elapsed," + ",".join(f"emg{i}" for i in range(8))
 
 
@@ -116,18 +116,7 @@ def synthetic_myoarmband(root: Path, subjects: tuple[str, ...]) -> Path:
     rng = np.random.default_rng(2)
     for subject in subjects:
         for folder in ("training0", "Test0", "Test1"):
-            directory = root / "myoarmband" / subject / folder
-            directory.mkdir(parents=True)
-            for cycle in range(4):
-                for gesture in (0, 5, 6):
-                    values = rng.normal(0.0, 2.0, (600, 8))
-                    if gesture:
-                        channels = slice(0, 4) if gesture == 6 else slice(4, 8)
-                        values[:, channels] = rng.normal(0.0, 30.0, (600, 4))
-                    data = np.clip(np.round(values), -128, 127).astype("<i2")
-                    (directory / f"classe_{classe_index(gesture, cycle)}.dat").write_bytes(
-                        data.tobytes()
-                    )
+            synthetic_myoarmband_folder(root / "myoarmband" / subject / folder, rng, 600)
     return root
 
 
@@ -258,13 +247,13 @@ def test_evaluate_cli_accepts_selectors(tmp_path: Path) -> None:
 
 @pytest.mark.data
 def test_study_on_one_real_subject(tmp_path: Path) -> None:
-    if not (DATA_DIR / "myoarmband" / "Male0").is_dir():
-        pytest.skip(f"real data not present: {DATA_DIR / 'myoarmband' / 'Male0'}")
+    if not (DATA / "myoarmband" / "Male0").is_dir():
+        pytest.skip(f"real data not present: {DATA / 'myoarmband' / 'Male0'}")
     json_path = tmp_path / "male0.json"
     args = study_args(
         "real",
         "--data",
-        str(DATA_DIR),
+        str(DATA),
         "--datasets",
         "myoarmband",
         "--subjects",
@@ -279,7 +268,7 @@ def test_study_on_one_real_subject(tmp_path: Path) -> None:
     by_key = {(r["method"], r["session"]): r for r in rows}
     assert len(rows) == 8 * 2  # five methods (ours included), three references
     # The same number from the evaluator on the same selectors.
-    session = DATA_DIR / "myoarmband" / "Male0"
+    session = DATA / "myoarmband" / "Male0"
     direct = evaluate(
         train_recording=load_recording(f"{session / 'training0'}#cycles=0"),
         tests=[load_recording(session / "Test0")],

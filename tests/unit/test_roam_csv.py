@@ -12,9 +12,9 @@ import pytest
 from orthosis.datasets.roam_csv import emg_only, load_roam_csv
 from orthosis.errors import InvalidInputError
 from orthosis.recording import EMG_FEATURE_NAMES, Recording
+from tests.real_data import DATA
 
-DATA_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-ROAM_DIR = DATA_DIR / "roam-orthosis"
+ROAM_DIR = DATA / "roam-orthosis"
 MS = 1_000_000
 EMG_HEADER = [f"emg{i}" for i in range(8)]
 
