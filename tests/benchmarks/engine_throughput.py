@@ -21,7 +21,6 @@ for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
@@ -32,11 +31,8 @@ from orthosis.algorithm.ensemble import Ensemble, random_subsets  # noqa: E402
 from orthosis.algorithm.methods import train  # noqa: E402
 from orthosis.algorithm.streaming import DeviceStream  # noqa: E402
 from orthosis.datasets.roam_csv import load_roam_csv  # noqa: E402
+from tests.real_data import LAB  # noqa: E402
 from tests.unit.stream_fixtures import subject_and_ensemble  # noqa: E402
-
-LAB = (
-    Path(__file__).resolve().parents[2].parent / "shared" / "data" / "roam-orthosis" / "2022_12_14"
-)
 
 
 def lab_scenario(ticks: int) -> tuple[Ensemble, NDArray[np.float64]] | None:

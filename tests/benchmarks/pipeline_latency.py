@@ -46,8 +46,8 @@ from orthosis.wire.messages import (
     encode,
 )
 from orthosis_services.bus import BusSettings, make_zenoh_config, wait_for_presence
-from orthosis_services.launcher.process_group import ChildSpec, ProcessGroup, RestartPolicy
 from orthosis_services.recordings.mcap_recording import push_held_sample
+from tests.benchmarks.service_group import service_group
 from tests.integration.conftest import free_port
 
 DEVICE = "bench1"
@@ -156,17 +156,7 @@ def main() -> int:
         "standardiser": model_flag, "inference": model_flag, "oracle": model_flag,
         "motor_bridge": ["--model-version", "0"], "recorder": ["--directory", str(state)],
     }  # fmt: skip
-    group = ProcessGroup(
-        [
-            ChildSpec(
-                name,
-                (sys.executable, "-m", f"orthosis_services.{name}", *common, *extra),
-                state / f"{name}.log",
-            )
-            for name, extra in children.items()
-        ],
-        policy=RestartPolicy(enabled=False),
-    )
+    group = service_group(children, common, state)
     arrivals: dict[str, dict[int, int]] = {stage: {} for stage in STAGES}
     published: dict[int, int] = {}
     try:

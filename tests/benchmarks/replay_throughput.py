@@ -27,22 +27,17 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
-from orthosis.algorithm.methods import train
-from orthosis.datasets.roam_csv import load_roam_csv
 from orthosis.model.model_file import save_model
 from orthosis.studies.evaluation import run_model
 from orthosis.wire import keys
 from orthosis.wire.messages import MotorCommandMessage, decode
 from orthosis_services.bus import BusSettings, make_zenoh_config, wait_for_presence
-from orthosis_services.launcher.process_group import ChildSpec, ProcessGroup, RestartPolicy
 from orthosis_services.recordings.dataset_import import import_source
 from orthosis_services.recordings.mcap_recording import load_mcap_recording
+from tests.benchmarks.service_group import service_group
 from tests.integration.conftest import free_port
+from tests.real_data import LAB, adaptive_lab_model
 
-LAB = (
-    Path(__file__).resolve().parents[2].parent / "shared" / "data" / "roam-orthosis" / "2022_12_14"
-)
 DEVICE = "lab1"
 WATCHDOG_MS = 1000
 
@@ -106,17 +101,7 @@ def run_once(
         # stall for longer than the live 100 ms: a watchdog that only guards against a hang.
         "motor_bridge": ["--model-version", "0", "--watchdog-timeout-ms", str(WATCHDOG_MS)],
     }  # fmt: skip
-    group = ProcessGroup(
-        [
-            ChildSpec(
-                name,
-                (sys.executable, "-m", f"orthosis_services.{name}", *service_args, *extra),
-                state / f"{name}-{run}.log",
-            )
-            for name, extra in children.items()
-        ],
-        policy=RestartPolicy(enabled=False),
-    )
+    group = service_group(children, service_args, state, f"-{run}")
     try:
         group.start()
         with zenoh.open(make_zenoh_config(BusSettings(mode="client", connect=[endpoint]))) as s:
@@ -175,10 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     with tempfile.TemporaryDirectory(prefix="replay-bench-") as folder:
         state = Path(folder)
-        algorithm = AlgorithmConfig(oracle=OracleSettings(pool_size=40, unconfident_entropy=0.5))
-        model = train(
-            "dssm-partial", load_roam_csv(LAB / "jx_02_short.csv"), seed=3, algorithm=algorithm
-        )
+        model = adaptive_lab_model()
         save_model(model, state / "model.json")
         recording = import_source(
             f"{LAB / 'jx_00.csv'}#seconds=0-{args.seconds:g}", state / "jx_00.mcap", device=DEVICE

@@ -6,7 +6,6 @@ exactly the offline evaluator's motor commands, re-alignment included."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,9 +18,8 @@ from orthosis.model.model_file import Method, model_from_dict, save_model
 from orthosis.studies.evaluation import run_model_aligned
 from orthosis.wire import keys
 from orthosis.wire.messages import Event, IntentMessage, ModelAnnouncement, MotorCommandMessage
-
-from .conftest import Collector, StartService
-from .test_pipeline_lockstep import LAB, truncated_copy
+from tests.integration.conftest import Collect, Collector, StartService
+from tests.real_data import LAB, lab_csv, truncated_copy
 
 ALIGNED, PAPER = "lab1", "lab2"
 METHOD_OF: dict[str, Method] = {ALIGNED: "aligned-dssm", PAPER: "dssm-partial"}
@@ -41,12 +39,11 @@ def live_commands(collector: Collector[Any]) -> np.ndarray:
 def test_live_services_realign_a_rotated_armband_on_the_device_that_runs_it(
     tmp_path: Path,
     start_service: StartService,
-    collect: Callable[..., Collector[Any]],
+    collect: Collect,
 ) -> None:
-    if not (LAB / "jx_30.csv").is_file():
-        pytest.skip(f"real data not present: {LAB}")
+    source = lab_csv("jx_30.csv")
     calibration = load_roam_csv(LAB / "jx_02_short.csv")
-    recording_path = truncated_copy(LAB / "jx_30.csv", tmp_path / "jx_30_head.csv", TICKS)
+    recording_path = truncated_copy(source, tmp_path / "jx_30_head.csv", TICKS)
     recording = load_roam_csv(recording_path)
     models, paths, offline = {}, {}, {}
     for device, method in METHOD_OF.items():

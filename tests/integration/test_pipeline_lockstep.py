@@ -4,59 +4,35 @@ exactly the motor commands the offline evaluator computes for the same model and
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
-from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
-from orthosis.algorithm.methods import train
 from orthosis.datasets.roam_csv import load_roam_csv
 from orthosis.model.model_file import save_model
 from orthosis.studies.evaluation import run_model
 from orthosis.wire import keys
 from orthosis.wire.messages import IntentMessage, MotorCommandMessage, OracleStatus
+from tests.integration.conftest import Collect, StartService
+from tests.real_data import adaptive_lab_model, lab_csv, truncated_copy
 
-from .conftest import Collector, StartService
-
-LAB = (
-    Path(__file__).resolve().parents[2].parent / "shared" / "data" / "roam-orthosis" / "2022_12_14"
-)
 DEVICE = "lab1"
 TICKS = 2500
-
-
-def truncated_copy(source: Path, target: Path, rows: int) -> Path:
-    """The header and the first ``rows`` data rows of a lab CSV (a test input in tmp_path)."""
-    with source.open() as lines, target.open("w") as out:
-        for index, line in enumerate(lines):
-            if index > rows:
-                break
-            out.write(line)
-    return target
 
 
 @pytest.mark.data
 def test_lockstep_replay_reproduces_the_offline_motor_commands(
     tmp_path: Path,
     start_service: StartService,
-    collect: Callable[..., Collector[Any]],
+    collect: Collect,
 ) -> None:
-    if not (LAB / "jx_00.csv").is_file():
-        pytest.skip(f"real data not present: {LAB}")
-    # A small pool and a lower "unconfident" bound make the oracle update many times within
-    # the replayed stretch (16 times at seed 3), so the test also proves that updates take
-    # effect at the same tick live as offline.
-    algorithm = AlgorithmConfig(oracle=OracleSettings(pool_size=40, unconfident_entropy=0.5))
-    model = train(
-        "dssm-partial", load_roam_csv(LAB / "jx_02_short.csv"), seed=3, algorithm=algorithm
-    )
+    source = lab_csv("jx_00.csv")
+    model = adaptive_lab_model()
     assert model.document.algorithm.adapt
     model_path = tmp_path / "model.json"
     save_model(model, model_path)
-    recording_path = truncated_copy(LAB / "jx_00.csv", tmp_path / "jx_00_head.csv", TICKS)
+    recording_path = truncated_copy(source, tmp_path / "jx_00_head.csv", TICKS)
     recording = load_roam_csv(recording_path)
     offline = run_model(model, recording)
     assert offline.oracle_updates >= 2, "the replayed stretch must exercise the oracle"

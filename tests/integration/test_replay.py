@@ -9,16 +9,11 @@ import json
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
-from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
-from orthosis.algorithm.methods import train
-from orthosis.datasets.roam_csv import load_roam_csv
 from orthosis.model.model_file import save_model
 from orthosis.studies.evaluation import evaluate_model, run_model
 from orthosis.wire import keys
@@ -27,12 +22,10 @@ from orthosis_services.recordings.dataset_import import import_source
 from orthosis_services.recordings.mcap_reader import read_mcap
 from orthosis_services.recordings.mcap_recording import load_mcap_recording
 from orthosis_services.recordings.recording_info import summarise
-from tests.integration.conftest import Collector, StartService
+from tests.integration.conftest import Collect, StartService
 from tests.mcap_doctor import assert_doctor_passes
+from tests.real_data import adaptive_lab_model, lab_csv
 
-LAB = (
-    Path(__file__).resolve().parents[2].parent / "shared" / "data" / "roam-orthosis" / "2022_12_14"
-)
 DEVICE = "lab1"
 REPLAYED_AS = "replay7"  # device remapping: the replay runs beside a live lab1
 SECONDS = 25
@@ -43,18 +36,14 @@ def test_lockstep_replay_of_a_recording_equals_the_offline_evaluation(
     tmp_path: Path,
     router_endpoint: str,
     start_service: StartService,
-    collect: Callable[..., Collector[Any]],
+    collect: Collect,
 ) -> None:
-    if not (LAB / "jx_00.csv").is_file():
-        pytest.skip(f"real data not present: {LAB}")
-    algorithm = AlgorithmConfig(oracle=OracleSettings(pool_size=40, unconfident_entropy=0.5))
-    model = train(
-        "dssm-partial", load_roam_csv(LAB / "jx_02_short.csv"), seed=3, algorithm=algorithm
-    )
+    source = lab_csv("jx_00.csv")
+    model = adaptive_lab_model()
     model_path = tmp_path / "model.json"
     save_model(model, model_path)
     imported = import_source(
-        f"{LAB / 'jx_00.csv'}#seconds=0-{SECONDS}", tmp_path / "jx_00.mcap", device=DEVICE
+        f"{source}#seconds=0-{SECONDS}", tmp_path / "jx_00.mcap", device=DEVICE
     ).path
     offline_recording = load_mcap_recording(imported)
     offline = run_model(model, offline_recording)
