@@ -7,27 +7,25 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import httpx
+import pytest
 
 from orthosis.intents import Intent, MotorCommand
 from orthosis.wire import keys
 from orthosis.wire.messages import Cue, Event, IntentMessage, LabelSample, MotorCommandMessage
 from orthosis_services.control_plane.calibration import practice_protocol
-from tests.integration.conftest import Collect, StartService
+from tests.integration.conftest import Collect, Collector, StartService
 from tests.integration.control_plane_harness import (
     DEVICE,
     MONITOR_TOKEN,
     ControlPlaneProcess,
     StartControlPlane,
-    model_path,
-    start_control_plane,
     start_pipeline,
 )
-
-__all__ = ["model_path", "start_control_plane"]  # fixtures used by the tests below
 
 CALIBRATION = f"/api/devices/{DEVICE}/calibration"
 # The practice protocol takes ~12 s of wall time; training and deployment on two shared cores.
@@ -94,12 +92,26 @@ def wait_for_gateway(control_plane: ControlPlaneProcess) -> None:
             time.sleep(0.1)  # polling the HTTP API with a deadline, not synchronisation
 
 
-def test_calibration_trains_deploys_and_inference_adopts_the_model(
+@dataclass(frozen=True)
+class Rig:
+    """The cue-following pipeline and the control plane of one device, seen to be up; the
+    collectors were declared before anything started, so that nothing they await is missed."""
+
+    control_plane: ControlPlaneProcess
+    cues: Collector[Cue]
+    labels: Collector[LabelSample]
+    commands: Collector[MotorCommandMessage]
+    events: Collector[Event]
+    intents: Collector[IntentMessage]
+
+
+@pytest.fixture
+def rig(
     start_service: StartService,
     start_control_plane: StartControlPlane,
     model_path: Path,
     collect: Collect,
-) -> None:
+) -> Rig:
     cues = collect(keys.cue(DEVICE), Cue)
     labels = collect(keys.label(DEVICE), LabelSample)
     commands = collect(keys.motor_command(DEVICE), MotorCommandMessage)
@@ -108,6 +120,12 @@ def test_calibration_trains_deploys_and_inference_adopts_the_model(
     start_cue_following_pipeline(start_service, model_path)
     control_plane = start_control_plane()
     wait_for_gateway(control_plane)
+    return Rig(control_plane, cues, labels, commands, events, intents)
+
+
+def test_calibration_trains_deploys_and_inference_adopts_the_model(rig: Rig) -> None:
+    cues, labels, commands = rig.cues, rig.labels, rig.commands
+    events, intents, control_plane = rig.events, rig.intents, rig.control_plane
     protocol = practice_protocol()
     with control_plane.client() as client:
         assert client.get(CALIBRATION).json()["state"] == "idle"
@@ -162,17 +180,8 @@ def test_calibration_trains_deploys_and_inference_adopts_the_model(
                    timeout_s=30)  # fmt: skip
 
 
-def test_cancel_holds_the_motor_and_deploys_nothing_and_bad_requests_are_4xx(
-    start_service: StartService,
-    start_control_plane: StartControlPlane,
-    model_path: Path,
-    collect: Collect,
-) -> None:
-    cues = collect(keys.cue(DEVICE), Cue)
-    events = collect(keys.events(DEVICE), Event)
-    start_cue_following_pipeline(start_service, model_path)
-    control_plane = start_control_plane()
-    wait_for_gateway(control_plane)
+def test_cancel_holds_the_motor_and_deploys_nothing_and_bad_requests_are_4xx(rig: Rig) -> None:
+    cues, events, control_plane = rig.cues, rig.events, rig.control_plane
     with control_plane.client() as client, control_plane.client(None) as anonymous:
         unknown = client.post("/api/devices/nobody/calibration", json={"protocol": "practice"})
         assert unknown.status_code == 404
@@ -213,17 +222,8 @@ def test_cancel_holds_the_motor_and_deploys_nothing_and_bad_requests_are_4xx(
         assert "calibration_deployed" not in actions
 
 
-def test_stopping_the_control_plane_cancels_a_running_calibration_cleanly(
-    start_service: StartService,
-    start_control_plane: StartControlPlane,
-    model_path: Path,
-    collect: Collect,
-) -> None:
-    cues = collect(keys.cue(DEVICE), Cue)
-    events = collect(keys.events(DEVICE), Event)
-    start_cue_following_pipeline(start_service, model_path)
-    control_plane = start_control_plane()
-    wait_for_gateway(control_plane)
+def test_stopping_the_control_plane_cancels_a_running_calibration_cleanly(rig: Rig) -> None:
+    cues, events, control_plane = rig.cues, rig.events, rig.control_plane
     with control_plane.client() as client:
         started = client.post(CALIBRATION, json={"protocol": "practice"})
         assert started.status_code == 202, started.text
