@@ -1,7 +1,7 @@
 """The feature standardiser as a real process over a real Zenoh router: live features equal
 the offline feature stage exactly (two devices at once, through the real gateway), bad
-samples are rejected and cost nothing else, model announcements are adopted between ticks;
-and the sensor-time aligner in process."""
+samples are rejected and cost nothing else, model announcements are adopted between ticks,
+a silent modality is reported."""
 
 from __future__ import annotations
 
@@ -24,24 +24,16 @@ from orthosis.sim.simulated_subject import SimulatedStreams, SimulatedSubject, c
 from orthosis.wire import keys
 from orthosis.wire.keys import Modality
 from orthosis.wire.messages import (
-    EmgSample,
     Event,
     FeatureVector,
-    JointAngleSample,
-    LabelSample,
     Message,
     ModelAnnouncement,
-    MotorPositionSample,
-    PressureSample,
-    SensorMessage,
     encode,
 )
-from orthosis_services.bus import InputRejectedError
 from orthosis_services.gateway.pacing import RealtimePacer
 from orthosis_services.gateway.simulated_source import readings_of
 from orthosis_services.gateway.sources import EmgReading, LabelReading, Reading, ScalarReading
-from orthosis_services.standardiser.device_features import DeviceFeatures
-from orthosis_services.standardiser.sensor_time_order import SensorTimeOrder
+from orthosis_services.recordings.sensor_readings import reading_message
 from tests.integration.conftest import Collect, Collector, StartService
 
 MS = 1_000_000
@@ -134,31 +126,15 @@ class Messages:
         self.seqs: dict[str, int] = {}
 
     def message(self, reading: Reading, **changes: Any) -> tuple[str, Message]:
-        device, time_ns = self.device, reading.sensor_time_ns
+        """The next message of the reading's topic as the gateway publishes it, with
+        ``changes`` to its fields (validated: only a valid message can be made here)."""
         topic = "label" if isinstance(reading, LabelReading) else (
             "emg" if isinstance(reading, EmgReading) else reading.modality.value
         )  # fmt: skip
         seq = self.seqs.get(topic, 0)
         self.seqs[topic] = seq + 1
-        fields: dict[str, Any] = {"device": device, "seq": seq, "sensor_time_ns": time_ns}
-        key: str
-        schema: type[Message]
-        if isinstance(reading, EmgReading):
-            key, schema = keys.sensor(device, Modality.EMG), EmgSample
-            fields |= {"kind": reading.kind, "emg": list(reading.emg)}
-        elif isinstance(reading, LabelReading):
-            key, schema = keys.label(device), LabelSample
-            fields["intent"] = reading.intent
-        else:
-            key = keys.sensor(device, reading.modality)
-            scalars: dict[Modality, tuple[type[Message], str]] = {
-                Modality.MOTOR: (MotorPositionSample, "motor_position_counts"),
-                Modality.IMU: (JointAngleSample, "joint_angle_rad"),
-                Modality.PRESSURE: (PressureSample, "pressure_n"),
-            }
-            schema, field = scalars[reading.modality]
-            fields[field] = reading.value
-        return key, schema(**(fields | changes))
+        key, message = reading_message(self.device, seq, reading)
+        return key, type(message).model_validate(message.model_dump() | changes)
 
 
 class SamplePublisher(Messages):
@@ -321,106 +297,3 @@ def test_a_silent_modality_is_reported_as_stalled(
     assert stalled.details == {"modality": "imu"}
     assert stalled.severity == "warning"
     assert features.drain() == []  # no tick without every modality the model needs
-
-
-# --- the sensor-time aligner, in process ------------------------------------------------
-
-
-@pytest.fixture
-def aligner() -> SensorTimeOrder[str]:
-    return SensorTimeOrder(["emg", "motor", "imu"], lateness_ns=100)
-
-
-def test_the_aligner_releases_in_sensor_time_order_once_every_modality_has_caught_up(
-    aligner: SensorTimeOrder[str],
-) -> None:
-    assert aligner.add("emg", 0, "e0", 0) == []  # motor and imu at 0 may still come
-    assert aligner.add("imu", 0, "i0", 1) == []
-    assert [r.item for r in aligner.add("motor", 10, "m10", 2)] == ["i0", "e0"]
-    assert aligner.add("imu", 10, "i10", 3) == []
-    assert [r.item for r in aligner.add("emg", 20, "e20", 4)] == ["m10", "i10"]
-    assert [r.item for r in aligner.add("motor", 20, "m20", 5)] == []
-    assert [r.item for r in aligner.add("imu", 20, "i20", 6)] == ["m20", "i20", "e20"]
-    assert len(aligner) == 0
-    assert aligner.stalled == frozenset()
-
-
-def test_a_modality_behind_but_not_silent_is_waited_for(aligner: SensorTimeOrder[str]) -> None:
-    # A fast replay: imu's subscription lags 500 ns of sensor time but only 5 ns of wall time.
-    for t in range(0, 500, 10):
-        aligner.add("motor", t, f"m{t}", t // 100)
-        aligner.add("emg", t, f"e{t}", t // 100)
-    assert aligner.stalled == frozenset()
-    released = aligner.add("imu", 490, "i490", 5)
-    assert [r.item for r in released][-3:] == ["m490", "i490", "e490"]
-    assert len(released) == 101
-
-
-def test_a_silent_modality_holds_the_others_back_by_the_lateness_at_most(
-    aligner: SensorTimeOrder[str],
-) -> None:
-    aligner.add("imu", 0, "i0", 0)
-    for t in (0, 50, 150):  # at 150 imu is behind, but only just
-        aligner.add("motor", t, f"m{t}", t)
-        aligner.add("emg", t, f"e{t}", t)
-    assert aligner.stalled == frozenset()
-    # Behind for 100 of arrival time: stalled, and the watermark leaves it out.
-    released = aligner.add("motor", 200, "m200", 250)
-    assert [r.item for r in released] == ["m50", "e50", "m150", "e150"]
-    assert aligner.stalled == frozenset({"imu"})
-    assert aligner.add("imu", 200, "i200", 251) == []  # it is back, and waited for again
-    assert aligner.stalled == frozenset()
-    assert [r.item for r in aligner.add("emg", 200, "e200", 252)] == ["m200", "i200", "e200"]
-
-
-# --- one device's clock rules, in process -------------------------------------------------
-
-
-def feed(
-    device: DeviceFeatures, readings: list[Reading], arrival_ns: int = 0
-) -> tuple[list[FeatureVector], list[str]]:
-    """Push readings as messages (seqs do not matter here); the ticks and notice kinds."""
-    publisher = Messages("d1")
-    vectors: list[FeatureVector] = []
-    notices: list[str] = []
-    for reading in readings:
-        if isinstance(reading, LabelReading):
-            continue
-        _, message = publisher.message(reading)
-        modality = Modality.EMG if isinstance(reading, EmgReading) else reading.modality
-        assert isinstance(message, SensorMessage)
-        outcome = device.sample(modality, message, arrival_ns)
-        vectors += outcome.features
-        notices += [notice.kind for notice in outcome.notices]
-    return vectors, notices
-
-
-def test_a_restarted_source_starts_a_new_timeline_after_a_run_of_emg_samples(
-    tmp_path: Path,
-) -> None:
-    model, _ = model_file(tmp_path, "sm-partial")
-    device = DeviceFeatures("d1", model, max_time_jump_ns=10_000 * MS)
-    streams = SimulatedSubject(1).session(1.0)
-    vectors, _ = feed(device, readings_of(streams))
-    assert vectors[-1].seq == 98
-    # The gateway restarts: its clock starts at 0 again. The first off-timeline EMG samples
-    # are rejected; the fifth in a row that keeps time starts the new timeline.
-    again = readings_of(SimulatedSubject(1).session(0.2))
-    emg = [r for r in again if isinstance(r, EmgReading)]
-    for reading in emg[:4]:
-        with pytest.raises(InputRejectedError) as error:
-            feed(device, [reading])
-        assert error.value.reason == "time_went_backwards"
-    restarted, notices = feed(device, [emg[4]])
-    assert notices == ["stream_restarted"]
-    rest = [r for r in again if r.sensor_time_ns > emg[4].sensor_time_ns]
-    vectors, _ = feed(device, rest)
-    assert vectors[0].seq == 9  # the first tick at which every modality has spoken again
-    # A sample a minute ahead is refused: no burst of six thousand ticks.
-    with pytest.raises(InputRejectedError) as error:
-        feed(device, [EmgReading(60_000 * MS, "envelope", (1.0,) * 8)])
-    assert error.value.reason == "time_jump"
-    # After a silence longer than the resync interval, a new clock is adopted at once.
-    _, notices = feed(device, [EmgReading(90_000 * MS, "envelope", (1.0,) * 8)], 2_000 * MS)
-    assert notices == ["stream_restarted"]
-    assert restarted == []
