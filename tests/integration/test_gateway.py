@@ -1,6 +1,6 @@
 """The sensor gateway as a real process over a real Zenoh router: a CSV replay with labels,
 lockstep pacing against motor commands played by the test, the simulated subject, and the
-serial line protocol over a pty (plus the protocol itself over a pipe, in process)."""
+serial line protocol over a pty."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ import csv
 import os
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -34,15 +33,6 @@ from orthosis.wire.messages import (
     encode,
 )
 from orthosis_services.bus import wait_for_presence
-from orthosis_services.gateway.serial_protocol import (
-    FrameError,
-    LineSplitter,
-    crc16,
-    encode_frame,
-    parse_line,
-)
-from orthosis_services.gateway.serial_source import FileDescriptorStream, SerialLineSource
-from orthosis_services.gateway.sources import EmgReading, Reading, ScalarReading
 from tests.integration.conftest import (
     READY_TIMEOUT_S,
     Collect,
@@ -51,6 +41,7 @@ from tests.integration.conftest import (
     StartService,
     free_port,
 )
+from tests.unit.serial_frames import serial_script
 
 MS = 1_000_000
 
@@ -287,114 +278,6 @@ def test_the_simulated_subject_streams_one_seed_per_device(
     assert wait_exit(gateway) == 0
     for token in tokens:
         token.undeclare()  # type: ignore[no-untyped-call]
-
-
-# --- the serial line protocol ----------------------------------------------------------
-
-
-def emg_frame(seq: int, time_us: int, base: int = 20) -> bytes:
-    return encode_frame("E", seq, time_us, tuple(base + c for c in range(8)))
-
-
-def test_crc_and_frames_round_trip() -> None:
-    assert crc16(b"123456789") == 0x29B1  # the CRC-16/CCITT-FALSE check value
-    frame = parse_line(encode_frame("M", 7, 1_500, (2710.5,)).rstrip(b"\n"))
-    assert frame is not None
-    assert (frame.frame_type, frame.seq, frame.sensor_time_ns, frame.values) == (
-        "M", 7, 1_500_000, (2710.5,),
-    )  # fmt: skip
-    assert parse_line(b"# firmware debug output") is None
-    assert parse_line(b"") is None
-    cases = {
-        b"$M,1,2,3*0000": "bad_checksum",
-        b"hello": "bad_framing",
-        b"$M,1,2,3*zz": "bad_framing",
-        "$M,1,2,3*0000é".encode(): "not_ascii",
-        encode_frame("M", 1, 2, (3, 4)).rstrip(): "wrong_field_count",
-        encode_frame("M", 1, 2, ("nan",)).rstrip(): "bad_field",
-        encode_frame("M", 1, 2, ("1e3",)).rstrip(): "bad_field",
-        encode_frame("R", 1, 2, (0, 0, 0, 0, 0, 0, 0, 300)).rstrip(): "bad_field",
-        encode_frame("B", 1, 2, ("bad id!",)).rstrip(): "bad_field",
-    }
-    body = b"X,1,2,3"
-    cases[b"$" + body + f"*{crc16(body):04X}".encode()] = "unknown_type"
-    for line, reason in cases.items():
-        with pytest.raises(FrameError) as error:
-            parse_line(line)
-        assert error.value.reason == reason, line
-
-
-def test_line_splitter_skips_an_overlong_line_and_resynchronises() -> None:
-    splitter = LineSplitter(max_bytes=32)
-    out = splitter.feed(b"#ok\n" + b"x" * 40)
-    out += splitter.feed(b"y" * 40 + b"\n#next\r\n")
-    kinds = [item.reason if isinstance(item, FrameError) else item for item in out]
-    assert kinds == [b"#ok", "line_too_long", b"#next\r"]
-
-
-class RecordingReport:
-    """A ``SourceReport`` that keeps what it is told."""
-
-    def __init__(self) -> None:
-        self.problems: list[tuple[str, int]] = []
-        self.notices: list[str] = []
-
-    def problem(self, reason: str, text: str, *, count: int = 1) -> None:
-        self.problems.append((reason, count))
-
-    def notice(self, kind: str, text: str) -> None:
-        self.notices.append(kind)
-
-
-def serial_script() -> tuple[list[bytes], list[tuple[str, int]]]:
-    """Lines a device sends (good, bad and odd) and the problems they must cause."""
-    lines = [
-        encode_frame("B", 0, 0, ("fw-1.2",)),
-        encode_frame("M", 0, 0, (-28,)),
-        emg_frame(0, 0),
-        b"# calibrating\r\n",
-        encode_frame("J", 0, 10_000, (0.75,)),
-        encode_frame("P", 0, 10_000, (0.3,)),
-        emg_frame(1, 20_000),
-        b"$E,2,40000,1,2,3*0000\n",  # bad checksum
-        b"\xff\xfe garbage\n",
-        b"z" * 300 + b"\n",
-        emg_frame(1, 30_000),  # a repeated seq
-        emg_frame(5, 40_000),  # frames 2..4 were lost
-        emg_frame(6, 40_000),  # time does not advance
-        encode_frame("M", 1, 40_000, (1_000,)),
-        emg_frame(7, 60_000),
-    ]
-    problems = [
-        ("bad_checksum", 1), ("not_ascii", 1), ("line_too_long", 1), ("out_of_order_seq", 1),
-        ("frames_lost", 1), ("time_went_backwards", 1),
-    ]  # fmt: skip
-    return lines, problems
-
-
-def test_the_serial_source_over_a_pipe() -> None:
-    read_fd, write_fd = os.pipe()
-    lines, problems = serial_script()
-    for line in lines:  # far below the pipe's buffer: no writer thread needed
-        os.write(write_fd, line)
-    os.close(write_fd)
-    source = SerialLineSource(FileDescriptorStream(read_fd))
-    report = RecordingReport()
-    readings: list[Reading] = list(source.readings(threading.Event(), report))
-    source.close()
-    assert report.problems == problems
-    assert source.problems["frames_lost"] == 3
-    assert report.notices == ["device_boot"]
-    emg = [r for r in readings if isinstance(r, EmgReading)]
-    assert [r.sensor_time_ns for r in emg] == [0, 20 * MS, 40 * MS, 60 * MS]
-    assert emg[0].emg == tuple(float(20 + c) for c in range(8))
-    scalars = [
-        (r.modality, r.sensor_time_ns, r.value) for r in readings if isinstance(r, ScalarReading)
-    ]
-    assert scalars == [
-        (Modality.MOTOR, 0, -28.0), (Modality.IMU, 10 * MS, 0.75),
-        (Modality.PRESSURE, 10 * MS, 0.3), (Modality.MOTOR, 40 * MS, 1_000.0),
-    ]  # fmt: skip
 
 
 @pytest.fixture
