@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from orthosis.algorithm.algorithm_config import Thresholds
-from orthosis.algorithm.methods import METHODS, OUR_METHODS, parse_method
+from orthosis.algorithm.methods import METHODS, OUR_METHODS, method_origin, parse_method
 from orthosis.datasets.recording_source import SOURCE_HELP
 from orthosis.errors import OrthosisError
 from orthosis.model.model_file import Method, load_model
@@ -20,6 +20,7 @@ from orthosis.studies.evaluation import (
     evaluate_model,
     summarise,
 )
+from orthosis.studies.metrics import json_p_value
 from orthosis_services.recordings.mcap_recording import load_any_recording as load_recording
 
 DATA_ROOT = Path(__file__).resolve().parents[2].parent / "shared" / "data"
@@ -201,7 +202,7 @@ def write_json(path: Path, rows: list[EvaluationRow], header: dict[str, object])
         "results": [
             {
                 "method": row.method,
-                "origin": "ours" if row.method in OUR_METHODS else "paper",
+                "origin": method_origin(row.method),
                 "recording": row.recording,
                 "motor_command_accuracy": row.motor_command_accuracy,
                 "oracle_updates": row.oracle_updates,
@@ -221,15 +222,11 @@ def write_json(path: Path, rows: list[EvaluationRow], header: dict[str, object])
         "summary": [
             {
                 "method": s.method,
-                "origin": "ours" if s.method in OUR_METHODS else "paper",
+                "origin": method_origin(s.method),
                 "mean": s.mean,
                 "std": s.std,
-                "p_value_vs_dssm_partial": None
-                if math.isnan(s.p_value_vs_reference)
-                else s.p_value_vs_reference,
-                "p_value_over_dssm_partial": None
-                if math.isnan(s.p_value_over_reference)
-                else s.p_value_over_reference,
+                "p_value_vs_dssm_partial": json_p_value(s.p_value_vs_reference),
+                "p_value_over_dssm_partial": json_p_value(s.p_value_over_reference),
             }
             for s in summarise(rows)
         ],

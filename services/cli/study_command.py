@@ -11,10 +11,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from orthosis.algorithm.methods import OUR_METHODS
+from orthosis.algorithm.methods import method_origin
 from orthosis.errors import OrthosisError
 from orthosis.studies.alignment_selection import select
 from orthosis.studies.experiment import ExperimentConfig
+from orthosis.studies.metrics import json_p_value
 from orthosis.studies.real_data_study import (
     DATASETS,
     REFERENCES,
@@ -320,16 +321,10 @@ def json_document(result: StudyResult) -> dict[str, object]:
             protocol: [
                 {
                     **dataclasses.asdict(s),
-                    "origin": "ours" if s.method in OUR_METHODS else "paper",
-                    "p_value_vs_reference": None
-                    if math.isnan(s.p_value_vs_reference)
-                    else s.p_value_vs_reference,
-                    "p_value_over_reference": None
-                    if math.isnan(s.p_value_over_reference)
-                    else s.p_value_over_reference,
-                    "p_paired_over_reference": None
-                    if math.isnan(s.p_paired_over_reference)
-                    else s.p_paired_over_reference,
+                    "origin": method_origin(s.method),
+                    "p_value_vs_reference": json_p_value(s.p_value_vs_reference),
+                    "p_value_over_reference": json_p_value(s.p_value_over_reference),
+                    "p_paired_over_reference": json_p_value(s.p_paired_over_reference),
                 }
                 for s in summarise_rows([row for row in result.rows if row.protocol == protocol])
             ]

@@ -4,7 +4,7 @@ behind an unsupervised armband re-alignment), from a labelled recording."""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import get_args
+from typing import Literal, get_args
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +29,11 @@ SUPERVISED_EMG: tuple[Method, ...] = ("se-full", "se-partial")
 ADAPTIVE: tuple[Method, ...] = ("dssm-partial", "aligned-dssm")
 PAPER_METHODS: tuple[Method, ...] = METHODS[:4]
 OUR_METHODS: tuple[Method, ...] = ("aligned-dssm",)
+
+
+def method_origin(method: str) -> Literal["ours", "paper"]:
+    """Whether a result's method is this project's own or one of the paper's."""
+    return "ours" if method in OUR_METHODS else "paper"
 
 
 def parse_method(name: str) -> Method:

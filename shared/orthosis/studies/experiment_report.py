@@ -17,6 +17,7 @@ from orthosis.algorithm.methods import METHODS
 from orthosis.model.model_file import Method
 from orthosis.studies.evaluation import REFERENCE_METHOD, EvaluationRow, MethodSummary, summarise
 from orthosis.studies.experiment import SEEDED_METHODS, ExperimentResult, ExperimentRow, seed_means
+from orthosis.studies.metrics import json_p_value
 
 DISPLAY_NAMES: dict[Method, str] = {
     "se-full": "SE-full",
@@ -177,7 +178,7 @@ def _summary_json(summary: MethodSummary) -> dict[str, object]:
     return {
         "mean": summary.mean,
         "std": summary.std,
-        "p_value_vs_dssm_partial": None if math.isnan(p) else p,
+        "p_value_vs_dssm_partial": json_p_value(p),
     }
 
 

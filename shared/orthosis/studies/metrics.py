@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -45,3 +46,8 @@ def signed_rank_greater(ours: Sequence[float], theirs: Sequence[float]) -> float
     if not np.any(differences != 0.0):
         return float("nan")
     return float(stats.wilcoxon(differences, alternative="greater", zero_method="wilcox").pvalue)
+
+
+def json_p_value(p: float) -> float | None:
+    """``p`` for a JSON document, which has no NaN: None where the test was undefined."""
+    return None if math.isnan(p) else p
