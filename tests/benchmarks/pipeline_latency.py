@@ -46,7 +46,8 @@ from orthosis.wire.messages import (
     encode,
 )
 from orthosis_services.bus import BusSettings, make_zenoh_config, wait_for_presence
-from orthosis_services.launcher.process_group import ChildSpec, ProcessGroup, RestartPolicy
+from orthosis_services.recordings.mcap_recording import push_held_sample
+from tests.benchmarks.service_group import service_group
 from tests.integration.conftest import free_port
 
 DEVICE = "bench1"
@@ -117,12 +118,8 @@ def in_process_baseline(model: Model, streams: SimulatedStreams) -> list[float]:
                 command = next_motor_command(out.intent, command)
             if ticks:
                 latencies.append((time.perf_counter_ns() - started) / 1000)
-        elif isinstance(message, MotorPositionSample):
-            assembler.push_motor(message.sensor_time_ns, message.motor_position_counts)
-        elif isinstance(message, JointAngleSample):
-            assembler.push_joint_angle(message.sensor_time_ns, message.joint_angle_rad)
-        elif isinstance(message, PressureSample):
-            assembler.push_pressure(message.sensor_time_ns, message.pressure_n)
+        else:
+            push_held_sample(assembler, message)
     return latencies[WARM_UP_TICKS:]
 
 
@@ -159,17 +156,7 @@ def main() -> int:
         "standardiser": model_flag, "inference": model_flag, "oracle": model_flag,
         "motor_bridge": ["--model-version", "0"], "recorder": ["--directory", str(state)],
     }  # fmt: skip
-    group = ProcessGroup(
-        [
-            ChildSpec(
-                name,
-                (sys.executable, "-m", f"orthosis_services.{name}", *common, *extra),
-                state / f"{name}.log",
-            )
-            for name, extra in children.items()
-        ],
-        policy=RestartPolicy(enabled=False),
-    )
+    group = service_group(children, common, state)
     arrivals: dict[str, dict[int, int]] = {stage: {} for stage in STAGES}
     published: dict[int, int] = {}
     try:
