@@ -236,6 +236,40 @@ def test_bad_samples_are_rejected_counted_and_lose_nothing_else(
     assert_features(collect_features(features, ticks[-1]), model, ticks, expected)
 
 
+class MidStream:
+    """A standardiser of ``model`` for d1 that has had the first half second of a subject's
+    streams: announcements made now apply from the second half on."""
+
+    def __init__(
+        self, session: zenoh.Session, collect: Collect, start_service: StartService,
+        model: Model, path: Path,
+    ) -> None:  # fmt: skip
+        self.model = model
+        self.features = collect(keys.features("d1"), FeatureVector)
+        self.events = Events(collect, "d1")
+        start_standardiser(start_service, ["d1"], path)
+        self.streams = SimulatedSubject(1).session(1.0)
+        self.readings = readings_of(self.streams)
+        self.half = next(i for i, r in enumerate(self.readings) if r.sensor_time_ns > 500 * MS)
+        self.publisher = SamplePublisher(session, "d1")
+        self.publisher.publish(self.readings[: self.half])
+        self.before = collect_features(self.features, 50)
+
+    def announce(self, version: int, document: dict[str, Any]) -> None:
+        announcement = ModelAnnouncement(
+            device="d1", model_version=version, oracle_updates=0, sensor_time_ns=500 * MS,
+            tick=50, model=document,
+        )  # fmt: skip
+        self.publisher.put(keys.model("d1"), announcement)
+
+    def second_half(self) -> tuple[list[FeatureVector], list[int], NDArray[np.float64]]:
+        """Every vector, the tick indices and the unstandardised features of both halves."""
+        self.publisher.publish(self.readings[self.half :])
+        ticks, _ = offline(self.model, self.streams)
+        _, unstandardised = offline(identity_model(self.model), self.streams)
+        return collect_features(self.features, ticks[-1]), ticks, unstandardised
+
+
 def test_model_announcements_are_adopted_between_ticks_and_bad_ones_rejected(
     session: zenoh.Session, collect: Collect, start_service: StartService, tmp_path: Path
 ) -> None:
@@ -244,38 +278,17 @@ def test_model_announcements_are_adopted_between_ticks_and_bad_ones_rejected(
     restored = Model(other.document.model_copy(update={"model_version": 4}))
     emg_only = train("se-partial", roam_csv.emg_only(calibration_recording(1)))
     emg_only = Model(emg_only.document.model_copy(update={"model_version": 3}))  # newer
-    features = collect(keys.features("d1"), FeatureVector)
-    events = Events(collect, "d1")
-    start_standardiser(start_service, ["d1"], path)
-    streams = SimulatedSubject(1).session(1.0)
-    readings = readings_of(streams)
-    half = next(i for i, r in enumerate(readings) if r.sensor_time_ns > 500 * MS)
-    publisher = SamplePublisher(session, "d1")
-    publisher.publish(readings[:half])
-    before = collect_features(features, 50)
-
-    def announce(candidate: Model | None) -> None:
-        document = {} if candidate is None else json.loads(candidate.to_json())
-        version = 9 if candidate is None else candidate.version
-        announcement = ModelAnnouncement(
-            device="d1", model_version=version, oracle_updates=0, sensor_time_ns=500 * MS,
-            tick=50, model=document,
-        )  # fmt: skip
-        publisher.put(keys.model("d1"), announcement)
-
-    announce(None)
-    events.expect("rejected", reason="invalid_model", topic="model")
-    announce(emg_only)
-    events.expect("rejected", reason="feature_mismatch", topic="model")
-    announce(restored)
-    adopted = events.expect("model_adopted", model_version=4)
+    stream = MidStream(session, collect, start_service, model, path)
+    stream.announce(9, {})
+    stream.events.expect("rejected", reason="invalid_model", topic="model")
+    stream.announce(emg_only.version, json.loads(emg_only.to_json()))
+    stream.events.expect("rejected", reason="feature_mismatch", topic="model")
+    stream.announce(restored.version, json.loads(restored.to_json()))
+    adopted = stream.events.expect("model_adopted", model_version=4)
     assert adopted.details["statistics_changed"] is True
-    publisher.publish(readings[half:])
-    ticks, expected = offline(model, streams)
-    _, unstandardised = offline(identity_model(model), streams)
-    vectors = collect_features(features, ticks[-1])
-    n = len(before)
-    assert_features(vectors[:n], model, ticks[:n], expected[:n])
+    vectors, ticks, unstandardised = stream.second_half()
+    n = len(stream.before)
+    assert_features(vectors[:n], model, ticks[:n], model.standardiser.transform(unstandardised[:n]))
     # From the next tick on: the restored model's statistics on the same features.
     assert_features(
         vectors[n:], restored, ticks[n:], restored.standardiser.transform(unstandardised[n:])
@@ -289,36 +302,16 @@ def test_an_older_model_version_announced_late_is_ignored(
     other, _ = model_file(tmp_path, "sm-partial", seed=2)  # a recalibration: other statistics
     newer = Model(other.document.model_copy(update={"model_version": 3}))
     older = Model(identity_model(other).document.model_copy(update={"model_version": 2}))
-    features = collect(keys.features("d1"), FeatureVector)
-    events = Events(collect, "d1")
-    start_standardiser(start_service, ["d1"], path)
-    streams = SimulatedSubject(1).session(1.0)
-    readings = readings_of(streams)
-    half = next(i for i, r in enumerate(readings) if r.sensor_time_ns > 500 * MS)
-    publisher = SamplePublisher(session, "d1")
-    publisher.publish(readings[:half])
-    before = collect_features(features, 50)
-
-    def announce(version: int, document: dict[str, Any]) -> None:
-        announcement = ModelAnnouncement(
-            device="d1", model_version=version, oracle_updates=0, sensor_time_ns=500 * MS,
-            tick=50, model=document,
-        )  # fmt: skip
-        publisher.put(keys.model("d1"), announcement)
-
-    announce(3, json.loads(newer.to_json()))
-    events.expect("model_adopted", model_version=3)
-    announce(2, json.loads(older.to_json()))  # a lagging queryable's reply, say
-    announce(9, {})  # handled after version 2 (same key, same order): a marker
-    events.expect("rejected", reason="invalid_model", topic="model")
-    assert [
-        e.details["model_version"] for e in events.collector.seen if e.kind == "model_adopted"
-    ] == [3]
-    publisher.publish(readings[half:])
-    ticks, _ = offline(model, streams)
-    _, unstandardised = offline(identity_model(model), streams)
-    vectors = collect_features(features, ticks[-1])
-    n = len(before)
+    stream = MidStream(session, collect, start_service, model, path)
+    stream.announce(3, json.loads(newer.to_json()))
+    stream.events.expect("model_adopted", model_version=3)
+    stream.announce(2, json.loads(older.to_json()))  # a lagging queryable's reply, say
+    stream.announce(9, {})  # handled after version 2 (same key, same order): a marker
+    stream.events.expect("rejected", reason="invalid_model", topic="model")
+    adopted = [e for e in stream.events.collector.seen if e.kind == "model_adopted"]
+    assert [e.details["model_version"] for e in adopted] == [3]
+    vectors, ticks, unstandardised = stream.second_half()
+    n = len(stream.before)
     # Version 3's statistics to the end: version 2 came too late to matter.
     assert_features(vectors[n:], newer, ticks[n:], newer.standardiser.transform(unstandardised[n:]))
 
