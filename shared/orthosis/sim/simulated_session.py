@@ -19,7 +19,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import lfilter
 
 from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 from orthosis.array_types import FloatArray
@@ -27,6 +26,7 @@ from orthosis.features.feature_stage import EMG_CHANNELS, EmgKind, SampleStream
 from orthosis.intents import Intent, MotorCommand
 from orthosis.protocols import ProtocolStep
 from orthosis.sim.drift_effects import Placement, fatigue_level
+from orthosis.sim.linear_filter import LinearFilter, first_order
 from orthosis.sim.subject_physiology import CHANNEL_ANGLES, SubjectParameters
 
 STEP_NS = 5_000_000  # the simulation grid: raw EMG at 200 Hz
@@ -83,28 +83,6 @@ class _Performed:
     retract: bool
 
 
-class _Linear:
-    """y[k+1] = a·y[k] + b·x[k]; ``run`` returns y[k] before each update, shape (n,)."""
-
-    def __init__(self, a: float, b: float, initial: float) -> None:
-        self._num, self._den = np.array([b]), np.array([1.0, -a])
-        self.value = initial
-        self._state = np.array([a * initial])  # lfilter's zi for y[-1] = initial
-
-    def run(self, inputs: FloatArray) -> FloatArray:
-        if inputs.shape[0] == 0:
-            return np.empty(0)
-        after, self._state = lfilter(self._num, self._den, inputs, zi=self._state)
-        before: FloatArray = np.concatenate([[self.value], after[:-1]])
-        self.value = float(after[-1])
-        return before
-
-
-def _first_order(time_constant_s: float, initial: float) -> _Linear:
-    alpha = 1.0 - math.exp(-STEP_S / time_constant_s)
-    return _Linear(1.0 - alpha, alpha, initial)
-
-
 def _in_force(
     steps: FloatArray | NDArray[np.int64], times: list[int], values: FloatArray, carried: float
 ) -> FloatArray:
@@ -147,10 +125,12 @@ class SessionGenerator:
         self._drives = (0.0, 0.0)
         self._retract = False
         p = parameters
-        self._open = _first_order(p.emg.activation_time_constant_s, 0.0)
-        self._close = _first_order(p.emg.activation_time_constant_s, 0.0)
-        self._effort = _Linear(math.exp(-STEP_S / p.fatigue.recovery_time_constant_s), STEP_S, 0.0)
-        self._finger = _first_order(p.hand.time_constant_s, p.hand.rest_rad)
+        self._open = first_order(p.emg.activation_time_constant_s, 0.0, STEP_S)
+        self._close = first_order(p.emg.activation_time_constant_s, 0.0, STEP_S)
+        self._effort = LinearFilter(
+            math.exp(-STEP_S / p.fatigue.recovery_time_constant_s), STEP_S, 0.0
+        )
+        self._finger = first_order(p.hand.time_constant_s, p.hand.rest_rad, STEP_S)
         self._motor_position = p.motor.extended_counts
         self._motor_velocity = 0.0
         self._carrier = np.zeros(EMG_CHANNELS)
