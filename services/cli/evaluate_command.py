@@ -48,19 +48,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=list(METHODS),
         help=f"any of {', '.join(METHODS)}",
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random ensembles")
-    parser.add_argument(
-        "--subsets",
-        type=parse_subsets,
-        help='fixed feature subsets, one group per learner: "0,1,2;3,5,7"',
-    )
-    parser.add_argument("--thresholds", type=parse_thresholds, help="L^R,L^O,L^C, e.g. 0.5,0.5,0.5")
+    add_ensemble_arguments(parser)
     parser.add_argument("--json", type=Path, dest="json_path", help="write results as JSON here")
     parser.add_argument(
         "--model",
         type=Path,
         help="evaluate this trained model file (orthosis train, a snapshot) instead of "
         "training; --train, --train-full, --methods, --seed and --subsets then do not apply",
+    )
+
+
+def add_ensemble_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of how an ensemble is drawn and thresholded, the same for every command
+    that trains one (``orthosis evaluate``, ``orthosis train``)."""
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random ensembles (0)")
+    parser.add_argument(
+        "--subsets",
+        type=parse_subsets,
+        help='fixed feature subsets of sm-/dssm-partial, one group per learner: "0,1,2;3,5,7"',
+    )
+    parser.add_argument(
+        "--thresholds", type=parse_thresholds, help="L^R,L^O,L^C (default 0.5,0.5,0.5)"
     )
 
 

@@ -12,9 +12,8 @@ from orthosis.algorithm.methods import METHODS, SUPERVISED_EMG, train
 from orthosis.errors import OrthosisError
 from orthosis.model.model_file import save_model
 from orthosis_services.cli.evaluate_command import (
+    add_ensemble_arguments,
     parse_method_argument,
-    parse_subsets,
-    parse_thresholds,
 )
 from orthosis_services.recordings.mcap_recording import load_any_recording as load_recording
 
@@ -35,17 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         required=True,
         help=f"one of {', '.join(METHODS)}",
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random ensemble (0)")
-    parser.add_argument(
-        "--subsets",
-        type=parse_subsets,
-        help='fixed feature subsets of sm-/dssm-partial, one group per learner: "0,1,2;3,5,7"',
-    )
-    parser.add_argument(
-        "--thresholds",
-        type=parse_thresholds,
-        help="L^R,L^O,L^C stored in the model (default 0.5,0.5,0.5)",
-    )
+    add_ensemble_arguments(parser)
     parser.add_argument(
         "-o", "--output", type=Path, required=True, metavar="MODEL", help="model file to write"
     )

@@ -21,16 +21,33 @@ class LearnerDocument(BaseModel):
 
     @model_validator(mode="after")
     def _shapes(self) -> LearnerDocument:
-        d = len(self.features)
-        if len(self.means) != N_CLASSES or any(len(row) != d for row in self.means):
-            raise ValueError(f"means must be {N_CLASSES} x {d}")
-        if len(self.class_counts) != N_CLASSES or min(self.class_counts) < 0:
-            raise ValueError(f"class_counts must be {N_CLASSES} non-negative counts")
-        if sum(self.class_counts) == 0:
-            raise ValueError("class_counts are all zero: the learner was never trained")
-        if len(self.covariance) != d or any(len(row) != d for row in self.covariance):
-            raise ValueError(f"covariance must be {d} x {d}")
+        check_class_statistics(
+            "", len(self.features), self.means, self.class_counts, "covariance",
+            self.covariance, ": the learner was never trained",
+        )  # fmt: skip
         return self
+
+
+def check_class_statistics(
+    prefix: str,
+    width: int,
+    means: list[list[float]],
+    class_counts: list[int],
+    square_name: str,
+    square: list[list[float]],
+    all_zero_note: str = "",
+) -> None:
+    """Class means (3, width), non-negative class counts (3,) not all zero, and a square
+    (width, width) matrix (a covariance or a precision); ``ValueError`` naming which of them,
+    prefixed with ``prefix``, is wrong."""
+    if len(means) != N_CLASSES or any(len(row) != width for row in means):
+        raise ValueError(f"{prefix}means must be {N_CLASSES} x {width}")
+    if len(class_counts) != N_CLASSES or min(class_counts) < 0:
+        raise ValueError(f"{prefix}class_counts must be {N_CLASSES} non-negative counts")
+    if sum(class_counts) == 0:
+        raise ValueError(f"{prefix}class_counts are all zero{all_zero_note}")
+    if len(square) != width or any(len(row) != width for row in square):
+        raise ValueError(f"{prefix}{square_name} must be {width} x {width}")
 
 
 def ensemble_to_documents(ensemble: Ensemble) -> list[LearnerDocument]:

@@ -21,12 +21,12 @@ from orthosis.algorithm.armband_alignment import (
 from orthosis.algorithm.ensemble import Ensemble
 from orthosis.algorithm.learner_document import (
     LearnerDocument,
+    check_class_statistics,
     ensemble_from_documents,
     ensemble_to_documents,
 )
 from orthosis.algorithm.standardisation import Standardiser
 from orthosis.errors import ModelFormatError
-from orthosis.intents import N_CLASSES
 from orthosis.recording import ALL_FEATURE_NAMES
 
 MODEL_FORMAT: Literal["orthosis-model"] = "orthosis-model"
@@ -68,16 +68,10 @@ class AlignmentDocument(BaseModel):
 
     @model_validator(mode="after")
     def _shapes(self) -> AlignmentDocument:
-        if len(self.means) != N_CLASSES or any(len(row) != EMG_CHANNELS for row in self.means):
-            raise ValueError(f"alignment means must be {N_CLASSES} x {EMG_CHANNELS}")
-        if len(self.class_counts) != N_CLASSES or min(self.class_counts) < 0:
-            raise ValueError(f"alignment class_counts must be {N_CLASSES} non-negative counts")
-        if sum(self.class_counts) == 0:
-            raise ValueError("alignment class_counts are all zero")
-        if len(self.precision) != EMG_CHANNELS or any(
-            len(row) != EMG_CHANNELS for row in self.precision
-        ):
-            raise ValueError(f"alignment precision must be {EMG_CHANNELS} x {EMG_CHANNELS}")
+        check_class_statistics(
+            "alignment ", EMG_CHANNELS, self.means, self.class_counts, "precision",
+            self.precision,
+        )  # fmt: skip
         return self
 
     def to_model(self, standardiser: Standardiser) -> AlignmentModel:
