@@ -10,9 +10,9 @@ message's ``device`` is the device of the key it arrived on, and — for message
 message's ``seq`` is consumed only once its handler accepted it (returned without raising
 ``InputRejectedError``), so a corrected resend of a refused message is not a duplicate.
 
-Samples reach the queue from a Zenoh callback that only enqueues (it calls no Zenoh API, as
-design.md requires): one thread wake-up less per sample than a channel drained by a pump
-thread, which at 100 Hz through several services is most of the latency budget.
+Samples reach the queue from a Zenoh callback that only enqueues (it calls no Zenoh API and
+runs no handler): one thread wake-up less per sample than a channel drained by a thread of
+ours (``ChannelPump``), which at 100 Hz through several services is most of the latency budget.
 
 ``Inbox.mailbox`` makes a subscription that only ``offer`` feeds (no Zenoh subscriber): for
 replies to a query that must be handled differently from live samples of the same key.
@@ -67,7 +67,7 @@ class Received(Generic[M]):
     topic: str  # the key below the device, e.g. "intent" or "sensors/emg"
     device: str
     message: M
-    received_ns: int  # monotonic clock when the pump took it off the Zenoh channel
+    received_ns: int  # monotonic clock when the Zenoh callback enqueued it
 
 
 def topic_of(key: str) -> str:
@@ -181,7 +181,7 @@ class Inbox:
         return handled
 
     def close(self) -> None:
-        """Undeclare every subscriber and stop the pump threads (queued samples are dropped)."""
+        """Undeclare every subscriber (queued samples are dropped)."""
         for subscriber in self._subscribers:
             undeclare_quietly(subscriber)
         self._subscribers.clear()
@@ -197,7 +197,7 @@ class Inbox:
         try:
             self._queue.put_nowait((subscription.precedence, next(self._order), pending))
         except queue.Full:
-            # Never block the pump: a blocked pump would stall Zenoh's reception for every key.
+            # Never block a Zenoh callback: it would stall Zenoh's reception for every key.
             with self._overflow_lock:
                 self._overflow[key] = self._overflow.get(key, 0) + 1
 

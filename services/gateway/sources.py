@@ -52,7 +52,7 @@ class SourceReport(Protocol):
 
 class SensorSource(Protocol):
     """A device's sensors. ``readings`` yields in sensor-time order, a non-EMG reading before
-    the EMG reading of the same time (the order the feature stage's alignment rule assumes);
+    the EMG reading of the same time (the order the feature stage's tick rule assumes);
     it ends when a finite source is exhausted, and returns soon after ``stop`` is set.
 
     ``live`` sources (hardware) produce at their own pace: the gateway publishes them as they

@@ -41,7 +41,7 @@ class RecorderSettings(DeviceServiceSettings):
         json_schema_extra=cli_flag(metavar="DIR", exclusive="destination"),
     )
     # 64 KiB of uncompressed records is about 0.4 s of one device's traffic: a SIGKILL loses
-    # at most the open chunk (design.md measured 1.9 s at 100 Hz of one topic).
+    # at most the open chunk.
     chunk_size_bytes: int = Field(
         64 * 1024,
         ge=1024,

@@ -38,7 +38,7 @@ _EMG_LAST = {topic: index for index, topic in enumerate(REPLAYED_TOPICS)}
 @dataclass(frozen=True)
 class SensorTrack:
     """One device's replayable messages in sensor-time order (at equal times non-EMG before
-    EMG, the order the feature stage's alignment rule assumes), decoded."""
+    EMG, the order the feature stage's tick rule assumes), decoded."""
 
     device: str
     messages: tuple[SensorMessage, ...]

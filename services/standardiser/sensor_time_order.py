@@ -1,6 +1,6 @@
 """Puts one device's samples from several topics back into sensor-time order before the
 feature stage, because topics arrive through separate subscriptions whose interleaving is
-not the publisher's: the alignment rule needs a non-EMG sample before the EMG of its time.
+not the publisher's: the tick rule needs a non-EMG sample before the EMG of its time.
 
 Pure logic. Samples wait in a heap until every modality has reached their time (the
 watermark: each topic is in order, so nothing earlier can still come), then leave ordered by

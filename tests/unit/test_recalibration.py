@@ -32,7 +32,7 @@ def model(seed: int, name: str, columns: int = 11) -> Model:
 
 def test_an_oracle_update_is_the_same_lineage_not_a_recalibration() -> None:
     running = model(1, "first")
-    updated = running.with_ensemble(running.ensemble, oracle_updates=1)
+    updated = running.with_update(running.ensemble, oracle_updates=1, shift=0, realignments=0)
     assert incompatibility(running, updated) is None
     assert not is_recalibration(running, updated)
 

@@ -199,18 +199,6 @@ class Model:
             )
         return Model(self.document.model_copy(update=update))
 
-    def with_ensemble(self, ensemble: Ensemble, *, oracle_updates: int) -> Model:
-        """The next model version after an oracle update."""
-        return Model(
-            self.document.model_copy(
-                update={
-                    "learners": ensemble_to_documents(ensemble),
-                    "model_version": self.document.model_version + 1,
-                    "oracle_updates": oracle_updates,
-                }
-            )
-        )
-
     def to_json(self) -> str:
         return self.document.model_dump_json(indent=1)
 
