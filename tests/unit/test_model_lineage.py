@@ -53,7 +53,9 @@ def running() -> Model:
 
 
 def test_an_older_or_equal_version_is_ignored_whatever_it_carries(running: Model) -> None:
-    newer = versioned(running.with_ensemble(running.ensemble, oracle_updates=1), 5)
+    newer = versioned(
+        running.with_update(running.ensemble, oracle_updates=1, shift=0, realignments=0), 5
+    )
     at_five = versioned(running, 5)
     assert decide(at_five, announcement_of(newer, "d1")) == Ignored(IgnoreReason.SAME_VERSION, 5)
     older = versioned(trained(2, "calibration"), 4)
@@ -61,7 +63,7 @@ def test_an_older_or_equal_version_is_ignored_whatever_it_carries(running: Model
 
 
 def test_an_oracle_update_switches_within_the_lineage(running: Model) -> None:
-    updated = running.with_ensemble(running.ensemble, oracle_updates=1)
+    updated = running.with_update(running.ensemble, oracle_updates=1, shift=0, realignments=0)
     decision = decide(running, announcement_of(updated, "d1"))
     assert isinstance(decision, ModelSwitch)
     assert not decision.recalibration
