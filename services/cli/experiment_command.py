@@ -23,13 +23,20 @@ TABLE_MARKDOWN, TABLE_JSON, FIGURE_PNG = "table2.md", "table2.json", "fig3-synth
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     defaults = ExperimentConfig()
-    parser.add_argument(
-        "--subjects",
-        type=int,
-        default=defaults.subjects,
-        metavar="N",
-        help=f"number of synthetic subjects (default {defaults.subjects})",
-    )
+    counts = {
+        "subjects": "number of synthetic subjects",
+        "test_recordings": "complete test recordings per subject",
+        "first_subject_seed": "simulator seed of S1; S2 gets the next, and so on",
+    }
+    for name, text in counts.items():
+        default = getattr(defaults, name)
+        parser.add_argument(
+            "--" + name.replace("_", "-"),
+            type=int,
+            default=default,
+            metavar="N",
+            help=f"{text} (default {default})",
+        )
     parser.add_argument(
         "--seeds",
         type=int,
@@ -45,20 +52,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help=f"folder for {TABLE_MARKDOWN}, {TABLE_JSON}, {FIGURE_PNG} "
         f"(default {DEFAULT_OUTPUT_DIR}, created if missing)",
-    )
-    parser.add_argument(
-        "--test-recordings",
-        type=int,
-        default=defaults.test_recordings,
-        metavar="N",
-        help=f"complete test recordings per subject (default {defaults.test_recordings})",
-    )
-    parser.add_argument(
-        "--first-subject-seed",
-        type=int,
-        default=defaults.first_subject_seed,
-        metavar="N",
-        help="simulator seed of S1; S2 gets the next, and so on (default 1)",
     )
     parser.add_argument(
         "--emg-kind",
