@@ -10,11 +10,12 @@ import signal
 from orthosis.errors import OrthosisError
 from orthosis_services.bus import parse_service_settings, run_service, service_parser
 from orthosis_services.gateway.csv_source import CsvSource
-from orthosis_services.gateway.serial_source import SerialLineSource, open_serial_port
+from orthosis_services.gateway.serial_source import SerialLineSource
 from orthosis_services.gateway.service import SERVICE, Gateway
 from orthosis_services.gateway.settings import GatewaySettings
 from orthosis_services.gateway.simulated_source import CueFollowingSource, SimulatedSource
 from orthosis_services.gateway.sources import SensorSource
+from orthosis_services.serial_link.serial_port import SerialPort, is_capture_file, open_stream
 
 logger = logging.getLogger(__name__)
 
@@ -44,14 +45,24 @@ def open_sources(settings: GatewaySettings) -> dict[str, SensorSource]:
             elif settings.source == "csv":
                 sources[device] = CsvSource(settings.recording_of(index))
             else:
-                port = settings.ports[index]
-                sources[device] = SerialLineSource(
-                    open_serial_port(port, settings.baud), description=f"serial port {port}"
-                )
+                sources[device] = _serial_source(settings.ports[index], settings)
     except (OrthosisError, OSError):
         close_sources(sources)
         raise
     return sources
+
+
+def _serial_source(port: str, settings: GatewaySettings) -> SerialLineSource:
+    reopen = None
+    if settings.reconnect and not is_capture_file(port):
+        baud = settings.baud
+
+        def reopen() -> SerialPort:
+            return SerialPort(port, baud)
+
+    return SerialLineSource(
+        open_stream(port, settings.baud), description=f"serial port {port}", reopen=reopen
+    )
 
 
 def close_sources(sources: dict[str, SensorSource]) -> None:

@@ -1,133 +1,100 @@
-"""Hardware over a serial line: the byte-stream interface a transport implements, a serial
-port opened raw with ``termios`` (no extra dependency), and the source that turns the line
-protocol of ``serial_protocol`` into readings — never crashing on what the line carries."""
+"""Hardware over a serial line: the source that turns the device's uplink frames
+(``orthosis_services.serial_link.frames``) into readings, never crashing on what the line
+carries, and reconnecting when a port that disappeared (unplugged) comes back."""
 
 from __future__ import annotations
 
-import errno
 import logging
-import os
-import select
-import termios
 import threading
-import tty
-from collections.abc import Iterator
-from typing import Protocol
+from collections.abc import Callable, Iterator
 
 from orthosis.features.feature_stage import EmgKind
 from orthosis.wire.keys import Modality
-from orthosis_services.gateway.serial_protocol import (
-    SEQ_MODULUS,
-    Frame,
-    FrameError,
-    LineSplitter,
-    parse_line,
-)
 from orthosis_services.gateway.sources import (
+    ButtonReading,
     EmgReading,
     Reading,
     ScalarReading,
     SourceReport,
 )
+from orthosis_services.serial_link.frame_order import FrameOrder
+from orthosis_services.serial_link.frames import (
+    PROTOCOL_VERSION,
+    Frame,
+    FrameError,
+    LineSplitter,
+    parse_line,
+)
+from orthosis_services.serial_link.serial_port import ByteStream
 
 logger = logging.getLogger(__name__)
 
 READ_TIMEOUT_S = 0.1  # how soon a blocked read notices a stop
+RECONNECT_INTERVAL_S = 0.5
 _SCALAR_MODALITIES = {"M": Modality.MOTOR, "J": Modality.IMU, "P": Modality.PRESSURE}
+_MOTOR_MODES = {0: "hold", 1: "extend", 2: "retract"}
 
-
-class ByteStream(Protocol):
-    """A transport from the device: a serial port, a pty, a pipe, a socket, a capture file."""
-
-    def read_some(self, timeout_s: float) -> bytes | None:
-        """Bytes that arrived (``b""`` when none did within ``timeout_s``), None at the end
-        of the stream (the writer closed, the port hung up)."""
-
-    def close(self) -> None: ...
-
-
-class FileDescriptorStream:
-    """A ``ByteStream`` over a readable file descriptor, which it owns and closes."""
-
-    def __init__(self, fd: int) -> None:
-        self.fd = fd
-
-    def read_some(self, timeout_s: float) -> bytes | None:
-        ready, _, _ = select.select([self.fd], [], [], timeout_s)
-        if not ready:
-            return b""
-        try:
-            data = os.read(self.fd, 4096)
-        except OSError as error:
-            if error.errno == errno.EIO:  # a pty or USB serial adapter hung up
-                return None
-            raise
-        return data or None
-
-    def close(self) -> None:
-        os.close(self.fd)
-
-
-def open_serial_port(path: str, baud: int) -> FileDescriptorStream:
-    """Open ``path`` for reading; a terminal device is set raw (8N1, no echo, no line
-    editing) at ``baud`` — any other file (a capture) is read as it is. Raises ``OSError``."""
-    speed = getattr(termios, f"B{baud}", None)
-    if speed is None:
-        raise OSError(errno.EINVAL, f"baud rate {baud} is not supported by termios")
-    fd = os.open(path, os.O_RDONLY | os.O_NOCTTY)
-    try:
-        if os.isatty(fd):
-            tty.setraw(fd, termios.TCSANOW)  # TCSANOW: keep what already arrived
-            attributes = termios.tcgetattr(fd)
-            attributes[2] |= termios.CLOCAL | termios.CREAD  # ignore modem lines, receive
-            attributes[4] = attributes[5] = speed
-            termios.tcsetattr(fd, termios.TCSANOW, attributes)
-    except termios.error as error:
-        os.close(fd)
-        raise OSError(errno.EIO, f"cannot configure {path}: {error}") from None
-    except OSError:
-        os.close(fd)
-        raise
-    return FileDescriptorStream(fd)
-
-
-class _TypeState:
-    """Sequence and clock of one frame type since the last boot frame."""
-
-    def __init__(self) -> None:
-        self.seq: int | None = None
-        self.time_us: int | None = None
+Opener = Callable[[], ByteStream]
+"""Opens the port again (raises ``OSError`` while it is absent); None: never reconnect."""
 
 
 class SerialLineSource:
-    """Readings from a microcontroller speaking the line protocol over ``stream``.
+    """Readings from a microcontroller speaking the serial protocol over ``stream``.
 
     Every problem is reported through ``SourceReport.problem`` under its reason (malformed
     lines, ``frames_lost`` once per gap in SEQ, ``out_of_order_seq``,
-    ``time_went_backwards``) and the line is dropped; ``problems`` counts them (gaps by the
-    frames lost); a B (boot) frame resets sequences and clocks and is reported as
-    a ``device_boot`` notice. The stream's end ends the source.
+    ``time_went_backwards``, ``device_rx_errors`` when the firmware counts bad downlink
+    lines) and the line is dropped; ``problems`` counts them (gaps by the frames lost).
+
+    Frames: ``I`` (two IMUs) becomes the joint angle, finger minus back of the hand; ``K``
+    a ``ButtonReading`` when the button changes; ``S`` (status) a warning notice when the
+    firmware starts holding the motor for want of host commands, and an info notice when
+    commands are back; ``B`` (boot) resets sequences and clocks, as a ``device_boot``
+    notice.
+
+    The stream's end ends the source, unless ``reopen`` is given: then the port is reported
+    lost (an error notice), reopened every ``RECONNECT_INTERVAL_S`` until it is back or
+    ``stop`` is set, and reported restored.
     """
 
     live = True
 
-    def __init__(self, stream: ByteStream, *, description: str = "serial line") -> None:
-        self._stream = stream
+    def __init__(
+        self,
+        stream: ByteStream,
+        *,
+        description: str = "serial line",
+        reopen: Opener | None = None,
+    ) -> None:
+        self._stream: ByteStream | None = stream
+        self._reopen = reopen
         self.description = description
         self.problems: dict[str, int] = {}
-        self._types: dict[str, _TypeState] = {}
+        self._order = FrameOrder()
+        self._button: bool | None = None
+        self._firmware_link: bool | None = None
+        self._device_rx_errors = 0
 
     def readings(self, stop: threading.Event, report: SourceReport) -> Iterator[Reading]:
         splitter = LineSplitter()
         while not stop.is_set():
-            data = self._stream.read_some(READ_TIMEOUT_S)
+            stream = self._stream
+            if stream is None:
+                if not self._reconnect(stop, report):
+                    return
+                splitter = LineSplitter()  # a partial line from before is not finished
+                continue
+            data = stream.read_some(READ_TIMEOUT_S)
             if data is None:
-                return
+                if self._reopen is None:
+                    return
+                self._lost(stream, report)
+                continue
             for item in splitter.feed(data):
                 try:
                     if isinstance(item, FrameError):
                         raise item
-                    frame = parse_line(item)
+                    frame = parse_line(item, "up")
                     reading = None if frame is None else self._accept(frame, report)
                 except FrameError as error:
                     self._problem(report, error.reason, error.text)
@@ -136,7 +103,33 @@ class SerialLineSource:
                     yield reading
 
     def close(self) -> None:
-        self._stream.close()
+        if self._stream is not None:
+            self._stream.close()
+            self._stream = None
+
+    def _lost(self, stream: ByteStream, report: SourceReport) -> None:
+        stream.close()
+        self._stream = None
+        report.notice(
+            "serial_port_lost",
+            f"{self.description} is gone (unplugged?): no sensor data until it returns",
+            severity="error",
+        )
+
+    def _reconnect(self, stop: threading.Event, report: SourceReport) -> bool:
+        assert self._reopen is not None
+        while not stop.wait(RECONNECT_INTERVAL_S):
+            try:
+                self._stream = self._reopen()
+            except OSError as error:
+                logger.debug("%s still absent: %s", self.description, error)
+                continue
+            # The device may have rebooted meanwhile; if not, its numbering simply goes on.
+            self._order.reset()
+            self._button = self._firmware_link = None
+            report.notice("serial_port_restored", f"{self.description} is back")
+            return True
+        return False
 
     def _problem(self, report: SourceReport, reason: str, text: str, count: int = 1) -> None:
         # ``problems`` counts frames; the report counts occurrences (one gap is one event).
@@ -145,36 +138,67 @@ class SerialLineSource:
 
     def _accept(self, frame: Frame, report: SourceReport) -> Reading | None:
         if frame.frame_type == "B":
-            self._types.clear()
-            report.notice("device_boot", f"device booted, firmware {frame.firmware}")
+            self._order.reset()
+            self._button = self._firmware_link = None
+            self._device_rx_errors = 0
+            report.notice(
+                "device_boot",
+                f"device booted, firmware {frame.firmware}, protocol {frame.protocol}",
+            )
+            if frame.protocol is not None and frame.protocol > PROTOCOL_VERSION:
+                report.notice(
+                    "device_protocol_newer",
+                    f"the device speaks protocol {frame.protocol}, this host "
+                    f"{PROTOCOL_VERSION}: frames it adds are counted as unknown_type",
+                    severity="warning",
+                )
             return None
-        state = self._types.setdefault(frame.frame_type, _TypeState())
-        if state.seq is not None:
-            ahead = (frame.seq - state.seq) % SEQ_MODULUS
-            if ahead == 0 or ahead >= SEQ_MODULUS // 2:
-                raise FrameError(
-                    "out_of_order_seq",
-                    f"{frame.frame_type} frame seq {frame.seq} after seq {state.seq}",
-                )
-            if ahead > 1:
-                self._problem(
-                    report,
-                    "frames_lost",
-                    f"{ahead - 1} {frame.frame_type} frame(s) lost before seq {frame.seq}",
-                    ahead - 1,
-                )
-        if state.time_us is not None:
-            strictly = frame.frame_type in ("E", "R")  # the EMG clock drives the ticks
-            if frame.time_us < state.time_us or (strictly and frame.time_us == state.time_us):
-                state.seq = frame.seq  # the frame arrived; only its time is unusable
-                raise FrameError(
-                    "time_went_backwards",
-                    f"{frame.frame_type} frame seq {frame.seq} at {frame.time_us} us does not "
-                    f"advance past {state.time_us} us",
-                )
-        state.seq, state.time_us = frame.seq, frame.time_us
+        lost = self._order.check(frame)
+        if lost:
+            self._problem(
+                report,
+                "frames_lost",
+                f"{lost} {frame.frame_type} frame(s) lost before seq {frame.seq}",
+                lost,
+            )
         time_ns = frame.sensor_time_ns
         if frame.frame_type in ("E", "R"):
             kind: EmgKind = "envelope" if frame.frame_type == "E" else "raw"
             return EmgReading(time_ns, kind, frame.values)
+        if frame.frame_type == "I":
+            finger, hand = frame.values
+            return ScalarReading(time_ns, Modality.IMU, finger - hand)
+        if frame.frame_type == "K":
+            pressed = frame.values[0] == 1
+            if pressed == self._button:
+                return None  # the repeat that keeps a late reader in step
+            self._button = pressed
+            return ButtonReading(time_ns, pressed)
+        if frame.frame_type == "S":
+            self._status(frame, report)
+            return None
         return ScalarReading(time_ns, _SCALAR_MODALITIES[frame.frame_type], frame.values[0])
+
+    def _status(self, frame: Frame, report: SourceReport) -> None:
+        mode, link, rx_errors = (int(value) for value in frame.values)
+        if rx_errors > self._device_rx_errors:
+            count = rx_errors - self._device_rx_errors
+            self._problem(
+                report,
+                "device_rx_errors",
+                f"the device rejected {count} downlink line(s) ({rx_errors} since boot)",
+                count,
+            )
+        self._device_rx_errors = rx_errors
+        commanded = link == 1
+        if commanded != self._firmware_link:
+            if not commanded:
+                report.notice(
+                    "firmware_holds_motor",
+                    "the device's firmware holds the motor: no host command within its "
+                    f"timeout (motor {_MOTOR_MODES.get(mode, mode)})",
+                    severity="warning",
+                )
+            elif self._firmware_link is not None:
+                report.notice("firmware_follows_host", "the device follows host commands again")
+        self._firmware_link = commanded

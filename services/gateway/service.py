@@ -23,6 +23,7 @@ from orthosis.wire.messages import (
     LabelSample,
     MotorCommandMessage,
     MotorPositionSample,
+    Override,
     PressureSample,
     SensorMessage,
 )
@@ -43,10 +44,12 @@ from orthosis_services.gateway.pacing import AsapPacer, LockstepGate, RealtimePa
 from orthosis_services.gateway.settings import GatewaySettings
 from orthosis_services.gateway.simulated_source import CueFollowingSource
 from orthosis_services.gateway.sources import (
+    ButtonReading,
     EmgReading,
     Reading,
     ScalarReading,
     SensorSource,
+    Severity,
 )
 
 logger = logging.getLogger(__name__)
@@ -75,14 +78,13 @@ class _Report:
     def problem(self, reason: str, text: str, *, count: int = 1) -> None:
         self._reporter.reject(self._device, "source", reason, text, count=count)
 
-    def notice(self, kind: str, text: str) -> None:
-        logger.info("%s: %s: %s", self._device, kind, text)
-        self._publish(_event(self._device, kind, "info", text))
+    def notice(self, kind: str, text: str, *, severity: Severity = "info") -> None:
+        level = {"info": logging.INFO, "warning": logging.WARNING}.get(severity, logging.ERROR)
+        logger.log(level, "%s: %s: %s", self._device, kind, text)
+        self._publish(_event(self._device, kind, severity, text))
 
 
-def _event(
-    device: str, kind: str, severity: Literal["info", "warning", "error"], text: str, **details: Any
-) -> Event:
+def _event(device: str, kind: str, severity: Severity, text: str, **details: Any) -> Event:
     return Event(
         device=device, service=SERVICE, kind=kind, severity=severity, text=text,
         wall_time_ns=time.time_ns(), details=details,
@@ -122,6 +124,8 @@ class SensorFeed:
             for modality, schema in self._SCALAR_SCHEMAS.items()
         }
         self._labels = TypedPublisher(session, keys.label(device), LabelSample, stream)
+        # The device's emergency button: rare, and it must arrive (docs/serial-protocol.md).
+        self._button = TypedPublisher(session, keys.override(device), Override, Delivery.COMMAND)
         self._inbox: Inbox | None = None
         self._gate: LockstepGate | None = None
         self._cue_inbox: Inbox | None = None
@@ -158,6 +162,7 @@ class SensorFeed:
             self._cue_inbox.close()
         self._emg.close()
         self._labels.close()
+        self._button.close()
         for publisher in self._scalars.values():
             publisher.close()
 
@@ -229,6 +234,12 @@ class SensorFeed:
         elif isinstance(reading, ScalarReading):
             seq = self._next_seq(reading.modality.value)
             self._scalars[reading.modality].put(_scalar_message(device, seq, reading))
+        elif isinstance(reading, ButtonReading):
+            seq = self._next_seq("override")
+            self._button.put(
+                Override(device=device, seq=seq, pressed=reading.pressed,
+                         wall_time_ns=time.time_ns())
+            )  # fmt: skip
         else:
             seq = self._next_seq("label")
             self._labels.put(

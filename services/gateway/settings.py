@@ -58,6 +58,12 @@ class GatewaySettings(DeviceServiceSettings):
         115_200, gt=0, description="serial speed",
         json_schema_extra=cli_flag(metavar="BAUD", group="serial source"),
     )  # fmt: skip
+    reconnect: bool = Field(
+        True,
+        description="serial: when a port disappears (unplugged), report it and reopen it "
+        "when it returns, instead of ending the source",
+        json_schema_extra=cli_flag(group="serial source"),
+    )
     pacing: Pacing = Field(
         "realtime", description="when samples are published", json_schema_extra=_PACING
     )

@@ -6,11 +6,13 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol
 
 from orthosis.features.feature_stage import EmgKind
 from orthosis.intents import Intent
 from orthosis.wire.keys import Modality
+
+Severity = Literal["info", "warning", "error"]
 
 
 @dataclass(frozen=True)
@@ -37,7 +39,15 @@ class LabelReading:
     intent: Intent
 
 
-Reading = EmgReading | ScalarReading | LabelReading
+@dataclass(frozen=True)
+class ButtonReading:
+    """The device's emergency button: pressed or released (sent on change and repeated)."""
+
+    sensor_time_ns: int
+    pressed: bool
+
+
+Reading = EmgReading | ScalarReading | LabelReading | ButtonReading
 
 
 class SourceReport(Protocol):
@@ -46,8 +56,9 @@ class SourceReport(Protocol):
     def problem(self, reason: str, text: str, *, count: int = 1) -> None:
         """Input the source could not use (a malformed line, lost frames)."""
 
-    def notice(self, kind: str, text: str) -> None:
-        """Something an operator should know that is not an error (a device rebooted)."""
+    def notice(self, kind: str, text: str, *, severity: Severity = "info") -> None:
+        """Something an operator should know: a device rebooted (info), its firmware holds
+        the motor (warning), its port is gone (error)."""
 
 
 class SensorSource(Protocol):

@@ -56,7 +56,7 @@ class _StrictReport:
     def problem(self, reason: str, text: str, *, count: int = 1) -> None:
         raise RecordingsError(f"{reason}: {text}")
 
-    def notice(self, kind: str, text: str) -> None:
+    def notice(self, kind: str, text: str, *, severity: str = "info") -> None:
         """Notices (device reboots) do not occur in files."""
 
 

@@ -3,7 +3,7 @@ and the problems they must cause."""
 
 from __future__ import annotations
 
-from orthosis_services.gateway.serial_protocol import encode_frame
+from orthosis_services.serial_link.frames import encode_frame
 
 
 def emg_frame(seq: int, time_us: int, base: int = 20) -> bytes:

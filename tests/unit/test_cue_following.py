@@ -58,7 +58,7 @@ class _Report:
     def problem(self, reason: str, text: str, *, count: int = 1) -> None:
         raise AssertionError(f"unexpected problem {reason}: {text}")
 
-    def notice(self, kind: str, text: str) -> None:
+    def notice(self, kind: str, text: str, *, severity: str = "info") -> None:
         self.notices.append(kind)
 
 

@@ -1,24 +1,25 @@
 """The gateway's serial line protocol in process: CRC and frames round trip, bad lines get a
-reason, overlong lines are skipped, and the serial source turns a device's lines (over a real
-pipe) into readings and counted problems."""
+reason, overlong lines are skipped, and the serial source turns a device's lines (from a
+capture file) into readings and counted problems."""
 
 from __future__ import annotations
 
-import os
 import threading
+from pathlib import Path
 
 import pytest
 
 from orthosis.wire.keys import Modality
-from orthosis_services.gateway.serial_protocol import (
+from orthosis_services.gateway.serial_source import SerialLineSource
+from orthosis_services.gateway.sources import EmgReading, Reading, ScalarReading
+from orthosis_services.serial_link.frames import (
     FrameError,
     LineSplitter,
     crc16,
     encode_frame,
     parse_line,
 )
-from orthosis_services.gateway.serial_source import FileDescriptorStream, SerialLineSource
-from orthosis_services.gateway.sources import EmgReading, Reading, ScalarReading
+from orthosis_services.serial_link.serial_port import open_stream
 from tests.unit.serial_frames import serial_script
 
 MS = 1_000_000
@@ -70,17 +71,15 @@ class RecordingReport:
     def problem(self, reason: str, text: str, *, count: int = 1) -> None:
         self.problems.append((reason, count))
 
-    def notice(self, kind: str, text: str) -> None:
+    def notice(self, kind: str, text: str, *, severity: str = "info") -> None:
         self.notices.append(kind)
 
 
-def test_the_serial_source_over_a_pipe() -> None:
-    read_fd, write_fd = os.pipe()
+def test_the_serial_source_over_a_capture_file(tmp_path: Path) -> None:
     lines, problems = serial_script()
-    for line in lines:  # far below the pipe's buffer: no writer thread needed
-        os.write(write_fd, line)
-    os.close(write_fd)
-    source = SerialLineSource(FileDescriptorStream(read_fd))
+    capture = tmp_path / "capture.txt"
+    capture.write_bytes(b"".join(lines))
+    source = SerialLineSource(open_stream(str(capture), 115_200))
     report = RecordingReport()
     readings: list[Reading] = list(source.readings(threading.Event(), report))
     source.close()

@@ -16,6 +16,7 @@ import math
 from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,6 +36,14 @@ STEPS_PER_TICK = TICK_PERIOD_NS // STEP_NS  # 100 Hz samples every 2nd step
 STEPS_PER_ENVELOPE = 4  # the Myo's envelope stream at 50 Hz
 RAW_LIMITS = (-128.0, 127.0)
 _FOREVER = 2**62
+
+MotorControl = Literal["script", "device"]
+"""Who moves the motor: the script's experimenter (open loop, as in the paper's calibration
+recordings), or the device's controller through ``SessionGenerator.drive_motor`` (closed
+loop: the tendon goes where the motor bridge, the firmware or the button send it)."""
+
+MotorDrive = Literal["extend", "retract", "hold"]
+"""What the device's position controller does: approach an end position, or stop in place."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,6 +116,7 @@ class SessionGenerator:
         seed: Sequence[int],
         emg_kind: EmgKind = "envelope",
         start_time_ns: int = 0,
+        motor_control: MotorControl = "script",
     ) -> None:
         if start_time_ns < 0 or start_time_ns % TICK_PERIOD_NS:
             raise ValueError(f"start_time_ns {start_time_ns} is not a multiple of 10 ms >= 0")
@@ -124,6 +134,8 @@ class SessionGenerator:
         # Before the session the subject relaxes with the tendon extended (paper, Table I).
         self._drives = (0.0, 0.0)
         self._retract = False
+        self.motor_control: MotorControl = motor_control
+        self._device_drive: MotorDrive = "hold"  # a device powers up holding its motor
         p = parameters
         self._open = first_order(p.emg.activation_time_constant_s, 0.0, STEP_S)
         self._close = first_order(p.emg.activation_time_constant_s, 0.0, STEP_S)
@@ -134,6 +146,17 @@ class SessionGenerator:
         self._motor_position = p.motor.extended_counts
         self._motor_velocity = 0.0
         self._carrier = np.zeros(EMG_CHANNELS)
+
+    @property
+    def motor_position_counts(self) -> float:
+        """The encoder's position at ``time_ns`` (not rounded)."""
+        return self._motor_position
+
+    def drive_motor(self, drive: MotorDrive) -> None:
+        """With ``motor_control="device"``: what the motor does from the next block on."""
+        if self.motor_control != "device":
+            raise ValueError("drive_motor needs motor_control='device'; the script moves this one")
+        self._device_drive = drive
 
     @property
     def time_ns(self) -> int:
@@ -225,13 +248,13 @@ class SessionGenerator:
             off_table = np.array([x.arm_off_table for x in performed])[current]
         else:
             labels, off_table = np.empty(0, dtype=np.int8), np.empty(0, dtype=bool)
-        open_a, close_a, retract = self._drive_and_motor_targets(steps, performed)
+        open_a, close_a, motor_targets = self._drive_and_motor_targets(steps, performed)
         effort = self._effort.run(open_a + close_a)
         # Fatigue lowers the drive the subject reaches (paper: stroke subjects tire fast).
         fatigue = fatigue_level(effort, p.fatigue)
         strength = 1.0 - p.fatigue.amplitude_loss * fatigue
         open_a, close_a = open_a * strength, close_a * strength
-        position, velocity = self._run_motor(retract)
+        position, velocity = self._run_motor(motor_targets)
         stroke = p.motor.stroke_counts
         tendon = np.clip((position - p.motor.extended_counts) / stroke, 0.0, 1.0)
         speed = velocity / stroke  # full strokes per second, positive while retracting
@@ -282,10 +305,10 @@ class SessionGenerator:
 
     def _drive_and_motor_targets(
         self, steps: NDArray[np.int64], performed: list[_Performed]
-    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
-        """Muscle activations (n,) and whether the motor is commanded to retract (n,)."""
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Muscle activations (n,) and the motor's target position (n,), NaN to hold."""
         if steps.shape[0] == 0:
-            return np.empty(0), np.empty(0), np.empty(0, dtype=bool)
+            return np.empty(0), np.empty(0), np.empty(0)
         first, stop = int(steps[0]), int(steps[-1]) + 1
         # Events before ``first`` were applied in earlier blocks; their result is carried.
         muscle = [x for x in performed if first <= x.muscle_switch < stop]
@@ -295,6 +318,13 @@ class SessionGenerator:
         open_target = _in_force(steps, times, opens, self._drives[0])
         close_target = _in_force(steps, times, closes, self._drives[1])
         self._drives = (float(open_target[-1]), float(close_target[-1]))
+        activations = self._open.run(open_target), self._close.run(close_target)
+        p = self.parameters.motor
+        if self.motor_control == "device":
+            target = {"extend": p.extended_counts, "retract": p.retracted_counts}.get(
+                self._device_drive, math.nan
+            )
+            return *activations, np.full(steps.shape[0], target)
         motor = [
             (x.motor_switch, float(x.retract))
             for x in performed
@@ -304,18 +334,23 @@ class SessionGenerator:
         retract_times = [time for time, _ in motor]
         retract = _in_force(steps, retract_times, retract_values, float(self._retract)) > 0.5
         self._retract = bool(retract[-1])
-        return self._open.run(open_target), self._close.run(close_target), retract
+        targets = np.where(retract, p.retracted_counts, p.extended_counts)
+        return *activations, targets
 
-    def _run_motor(self, retract: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
-        """Encoder position (n,) and the velocity that brought it there (n,), counts/s."""
+    def _run_motor(self, targets: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Encoder position (n,) and the velocity that brought it there (n,), counts/s: the
+        position controller's speed-limited first-order approach to each step's target;
+        a NaN target stops the motor where it is (held)."""
         motor = self.parameters.motor
-        n = retract.shape[0]
+        n = targets.shape[0]
         positions, velocities = np.empty(n), np.empty(n)
         position, velocity = self._motor_position, self._motor_velocity
         limit, tau = motor.max_speed_counts_per_s, motor.time_constant_s
-        for i, up in enumerate(retract.tolist()):
+        for i, target in enumerate(targets.tolist()):
             positions[i], velocities[i] = position, velocity
-            target = motor.retracted_counts if up else motor.extended_counts
+            if math.isnan(target):
+                velocity = 0.0
+                continue
             velocity = min(max((target - position) / tau, -limit), limit)
             position += velocity * STEP_S
         self._motor_position, self._motor_velocity = position, velocity

@@ -37,6 +37,7 @@ from orthosis.sim.simulated_session import (
     STEP_NS,
     STEP_S,
     LabelStream,
+    MotorControl,
     SessionGenerator,
     SimulatedStreams,
 )
@@ -46,6 +47,7 @@ __all__ = [
     "STEP_NS",
     "STEP_S",
     "LabelStream",
+    "MotorControl",
     "ProtocolScript",
     "Script",
     "SessionGenerator",
@@ -103,15 +105,19 @@ class SimulatedSubject:
         script: Script = "free",
         emg_kind: EmgKind = "envelope",
         recording: int = 0,
+        motor_control: MotorControl = "script",
     ) -> SessionGenerator:
         """A session to be produced block by block (``next_block``), e.g. for streaming.
-        The abbreviated and complete scripts end relaxed and then stay so."""
+        The abbreviated and complete scripts end relaxed and then stay so. With
+        ``motor_control="device"`` the subject wears a device that moves the motor
+        (``SessionGenerator.drive_motor``); the script's motor commands are ignored."""
         code = _script_code(script)
         if script == "free":
             rng = np.random.default_rng([self.seed, code, recording, _PROTOCOL])
-            return self._generator(free_steps(rng), code, recording, emg_kind, start_time_ns)
-        protocol = self.protocol(script, recording=recording)
-        return self._generator(protocol.steps, code, recording, emg_kind, start_time_ns)
+            steps: Iterable[ProtocolStep] = free_steps(rng)
+        else:
+            steps = self.protocol(script, recording=recording).steps
+        return self._generator(steps, code, recording, emg_kind, start_time_ns, motor_control)
 
     def perform(
         self,
@@ -148,6 +154,7 @@ class SimulatedSubject:
         recording: int,
         emg_kind: EmgKind,
         start_time_ns: int,
+        motor_control: MotorControl = "script",
     ) -> SessionGenerator:
         return SessionGenerator(
             self.parameters,
@@ -156,6 +163,7 @@ class SimulatedSubject:
             seed=(self.seed, code, recording),
             emg_kind=emg_kind,
             start_time_ns=start_time_ns,
+            motor_control=motor_control,
         )
 
 

@@ -1,9 +1,11 @@
-"""The gateway's line protocol for a microcontroller bridging the sensors (docs/gateway.md):
-ASCII frames ``$TYPE,SEQ,TIME_US[,FIELD...]*CRC`` one per line, checked with CRC-16/CCITT.
+"""The orthosis's serial line protocol, version 2 (docs/serial-protocol.md): ASCII frames
+``$TYPE,SEQ,TIME_US[,FIELD...]*CRC`` one per line, checked with CRC-16/CCITT, in both
+directions: sensor frames, the button and the firmware's status up; motor commands (which
+are also the heartbeat) down.
 
 Pure: bytes in, frames or ``FrameError`` out. ``LineSplitter`` cuts a byte stream into lines
-with a length limit, ``parse_line`` validates one line, ``encode_frame`` is the reference
-encoder (tests, simulators, firmware authors).
+with a length limit, ``parse_line`` validates one line of one direction, ``encode_frame`` is
+the reference encoder (the emulator, the motor driver, tests, firmware authors).
 """
 
 from __future__ import annotations
@@ -13,14 +15,36 @@ import re
 from dataclasses import dataclass
 from typing import Literal
 
-FrameType = Literal["E", "R", "M", "J", "P", "B"]
+FrameType = Literal["E", "R", "M", "J", "I", "P", "K", "S", "B", "C"]
+Direction = Literal["up", "down"]  # up: device → host; down: host → device
 
+PROTOCOL_VERSION = 2
 MAX_LINE_BYTES = 255
 SEQ_MODULUS = 2**32
 MAX_TIME_US = 2**63 // 1_000  # sensor time in ns must fit an int64
 
-#: Number of data fields of each frame type (B: boot, one firmware identifier).
-FIELD_COUNTS: dict[str, int] = {"E": 8, "R": 8, "M": 1, "J": 1, "P": 1, "B": 1}
+#: Number of data fields of each frame type, per direction. B (boot) carries the firmware
+#: identifier and, from version 2, the protocol version (a version-1 B has only the first).
+UPLINK_FIELDS: dict[str, tuple[int, ...]] = {
+    "E": (8,), "R": (8,), "M": (1,), "J": (1,), "I": (2,), "P": (1,), "K": (1,), "S": (3,),
+    "B": (1, 2),
+}  # fmt: skip
+#: Down, B (host connect) carries the host's identifier and protocol version.
+DOWNLINK_FIELDS: dict[str, tuple[int, ...]] = {"C": (1,), "B": (2,)}
+FIELDS: dict[Direction, dict[str, tuple[int, ...]]] = {
+    "up": UPLINK_FIELDS,
+    "down": DOWNLINK_FIELDS,
+}
+
+#: Motor modes, in ``C`` (what the host commands) and ``S`` (what the motor does).
+MOTOR_HOLD, MOTOR_EXTEND, MOTOR_RETRACT = 0, 1, 2
+#: Fields that must be one of a few integers: (type, field index from 1) → allowed values.
+_CODES: dict[tuple[str, int], frozenset[int]] = {
+    ("K", 1): frozenset({0, 1}),
+    ("S", 1): frozenset({MOTOR_HOLD, MOTOR_EXTEND, MOTOR_RETRACT}),
+    ("S", 2): frozenset({0, 1}),
+    ("C", 1): frozenset({MOTOR_HOLD, MOTOR_EXTEND, MOTOR_RETRACT}),
+}
 
 _NUMBER = re.compile(r"^-?[0-9]{1,12}(\.[0-9]{1,9})?$")
 _UNSIGNED = re.compile(r"^[0-9]{1,19}$")
@@ -39,14 +63,15 @@ class FrameError(ValueError):
 
 @dataclass(frozen=True)
 class Frame:
-    """One valid frame. ``values`` are the numeric fields (empty for B); ``firmware`` only
-    for B."""
+    """One valid frame. ``values`` are the numeric fields (empty for B); ``firmware`` and
+    ``protocol`` only for B (``protocol`` 1 for a B without the field)."""
 
     frame_type: FrameType
     seq: int
     time_us: int
     values: tuple[float, ...] = ()
     firmware: str | None = None
+    protocol: int | None = None
 
     @property
     def sensor_time_ns(self) -> int:
@@ -66,8 +91,9 @@ def encode_frame(
     return f"${body}*{crc16(body.encode()):04X}\n".encode()
 
 
-def parse_line(line: bytes) -> Frame | None:
-    """A frame, None for a comment (``#...``) or an empty line, or ``FrameError``.
+def parse_line(line: bytes, direction: Direction = "up") -> Frame | None:
+    """A frame of ``direction``, None for a comment (``#...``) or an empty line, or
+    ``FrameError`` (a frame of the other direction is an ``unknown_type``).
 
     ``line`` excludes the ``\\n``; a trailing ``\\r`` is allowed.
     """
@@ -91,13 +117,16 @@ def parse_line(line: bytes) -> Frame | None:
         )
     parts = body.split(",")
     frame_type = parts[0]
-    if frame_type not in FIELD_COUNTS:
-        raise FrameError("unknown_type", f"unknown frame type {frame_type[:8]!r}")
-    expected = FIELD_COUNTS[frame_type] + 3
-    if len(parts) != expected:
+    counts = FIELDS[direction].get(frame_type)
+    if counts is None:
+        raise FrameError(
+            "unknown_type", f"unknown frame type {frame_type[:8]!r} for direction {direction}"
+        )
+    if len(parts) - 3 not in counts:
+        expected = " or ".join(str(count) for count in counts)
         raise FrameError(
             "wrong_field_count",
-            f"{frame_type} frame has {len(parts) - 3} data fields, expected {expected - 3}",
+            f"{frame_type} frame has {len(parts) - 3} data fields, expected {expected}",
         )
     seq, time_us = (
         _unsigned("SEQ", parts[1], SEQ_MODULUS),
@@ -106,10 +135,20 @@ def parse_line(line: bytes) -> Frame | None:
     if frame_type == "B":
         if not _FIRMWARE.match(parts[3]):
             raise FrameError("bad_field", f"firmware identifier {parts[3][:40]!r} is invalid")
-        return Frame("B", seq, time_us, firmware=parts[3])
+        protocol = _unsigned("protocol version", parts[4], 1_000) if len(parts) > 4 else 1
+        return Frame("B", seq, time_us, firmware=parts[3], protocol=protocol)
     values = tuple(_number(index, field) for index, field in enumerate(parts[3:], start=1))
     if frame_type == "R" and not all(-128 <= v <= 127 and v == int(v) for v in values):
         raise FrameError("bad_field", f"raw EMG {values} is not int8")
+    for index, value in enumerate(values, start=1):
+        allowed = _CODES.get((frame_type, index))
+        if allowed is not None and value not in allowed:
+            raise FrameError(
+                "bad_field",
+                f"{frame_type} field {index} is {value:g}, expected one of {sorted(allowed)}",
+            )
+    if frame_type == "S" and (values[2] < 0 or values[2] != int(values[2])):
+        raise FrameError("bad_field", f"S error count {values[2]:g} is not a count")
     return Frame(frame_type, seq, time_us, values)  # type: ignore[arg-type]  # checked above
 
 
