@@ -59,7 +59,7 @@ from orthosis_services.bus.presence import Presence, wait_for_presence
 from orthosis_services.bus.publisher import Delivery, EventPublisher, TypedPublisher, publish
 from orthosis_services.bus.query import query_into
 from orthosis_services.bus.rejections import RejectionCounter, RejectionKey, RejectionReporter
-from orthosis_services.bus.sequence import SequenceGuard, SequenceViolation
+from orthosis_services.bus.sequence import AnySequence, SequenceGuard, SequenceViolation
 from orthosis_services.bus.service_runtime import (
     Serve,
     Serving,
@@ -99,6 +99,7 @@ from orthosis_services.bus.zenoh_config import (
 
 __all__ = [
     "DEFAULT_ENDPOINT",
+    "AnySequence",
     "BusConnectionError",
     "BusSettings",
     "Delivery",

@@ -110,3 +110,14 @@ def _violation(
             f"{last_sensor_time_ns} of seq {last_seq}",
         )
     return None
+
+
+class AnySequence(SequenceGuard):
+    """A guard that rejects nothing, for topics where ``seq`` orders nothing a subscriber
+    relies on: motor commands repeat a seq by design (a watchdog hold carries the last
+    intent's) and lockstep only needs the highest seen; cues are numbered per calibration."""
+
+    def check(
+        self, stream: str, seq: int, sensor_time_ns: int | None, received_ns: int
+    ) -> SequenceViolation | None:
+        return None

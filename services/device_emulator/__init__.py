@@ -1,1 +1,2 @@
-"""The device emulator: an orthosis and its microcontroller, worn by the simulated subject, on a pseudo-terminal (docs/serial-protocol.md)."""
+"""The device emulator: an orthosis and its microcontroller, worn by the simulated subject,
+on a pseudo-terminal (docs/serial-protocol.md)."""

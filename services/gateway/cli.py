@@ -58,7 +58,7 @@ def _serial_source(port: str, settings: GatewaySettings) -> SerialLineSource:
         baud = settings.baud
 
         def reopen() -> SerialPort:
-            return SerialPort(port, baud)
+            return SerialPort(port, baud, discard_pending_input=True)
 
     return SerialLineSource(
         open_stream(port, settings.baud), description=f"serial port {port}", reopen=reopen

@@ -28,14 +28,13 @@ from orthosis.wire.messages import (
     SensorMessage,
 )
 from orthosis_services.bus import (
+    AnySequence,
     Delivery,
     EventPublisher,
     Inbox,
     Presence,
     PresenceTimeoutError,
     RejectionReporter,
-    SequenceGuard,
-    SequenceViolation,
     ServiceError,
     TypedPublisher,
     wait_for_presence,
@@ -56,16 +55,6 @@ logger = logging.getLogger(__name__)
 
 SERVICE = "gateway"
 Outcome = Literal["running", "finished", "stopped", "failed"]
-
-
-class _AnySeq(SequenceGuard):
-    """Motor commands repeat a seq by design (a watchdog hold carries the last intent's), and
-    lockstep only needs the highest seq seen: nothing to reject here."""
-
-    def check(
-        self, stream: str, seq: int, sensor_time_ns: int | None, received_ns: int
-    ) -> SequenceViolation | None:
-        return None
 
 
 class _Report:
@@ -131,13 +120,13 @@ class SensorFeed:
         self._cue_inbox: Inbox | None = None
         if isinstance(source, CueFollowingSource):
             # Cues are rare and must reach the subject: handled in this device's thread.
-            self._cue_inbox = Inbox(session, self.reporter, sequence=_AnySeq())
+            self._cue_inbox = Inbox(session, self.reporter, sequence=AnySequence())
             follow = source.follow_cue
             self._cue_inbox.subscribe(
                 keys.cue(device), Cue, lambda received: follow(received.message)
             )
         if settings.pacing == "lockstep" and not source.live:
-            self._inbox = Inbox(session, self.reporter, sequence=_AnySeq())
+            self._inbox = Inbox(session, self.reporter, sequence=AnySequence())
             self._gate = LockstepGate(
                 self._inbox.dispatch,
                 settings.lockstep_timeout_s,

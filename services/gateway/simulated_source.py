@@ -15,7 +15,12 @@ from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 from orthosis.features.feature_stage import EmgKind
 from orthosis.intents import Intent
 from orthosis.protocols import CUES, NS_PER_S, Condition, ProtocolStep, free_steps
-from orthosis.sim.simulated_subject import Script, SimulatedStreams, SimulatedSubject
+from orthosis.sim.simulated_subject import (
+    MotorControl,
+    Script,
+    SimulatedStreams,
+    SimulatedSubject,
+)
 from orthosis.wire.keys import Modality
 from orthosis.wire.messages import Cue
 from orthosis_services.gateway.sources import (
@@ -114,9 +119,16 @@ class CueFollowingSource:
     live = False
 
     def __init__(
-        self, seed: int, *, emg_kind: EmgKind = "envelope", duration_s: float | None = None
+        self,
+        seed: int,
+        *,
+        emg_kind: EmgKind = "envelope",
+        duration_s: float | None = None,
+        motor_control: MotorControl = "script",
     ) -> None:
-        self._generator = SimulatedSubject(seed).generator(script="free", emg_kind=emg_kind)
+        self.generator = SimulatedSubject(seed).generator(
+            script="free", emg_kind=emg_kind, motor_control=motor_control
+        )
         self._free: Iterator[ProtocolStep] | None = None
         self._free_rng = np.random.default_rng([seed, _FREE_AFTER_CUES])
         self._free_until_ns = 0
@@ -134,12 +146,17 @@ class CueFollowingSource:
 
     def readings(self, stop: threading.Event, report: SourceReport) -> Iterator[Reading]:
         for ticks in block_ticks(CUE_BLOCK_S, self._duration_s, stop):
-            self._take_up_cues(report)
-            block = self._generator.next_block(ticks / 100)
+            block = self.next_block(ticks, report)
             yield from (r for r in readings_of(block) if not isinstance(r, LabelReading))
 
+    def next_block(self, ticks: int, report: SourceReport) -> SimulatedStreams:
+        """The next ``ticks`` ticks, after taking up the cues that arrived (labels included:
+        the device emulator publishes them as simulation truth)."""
+        self._take_up_cues(report)
+        return self.generator.next_block(ticks / 100)
+
     def _take_up_cues(self, report: SourceReport) -> None:
-        now_ns = self._generator.time_ns
+        now_ns = self.generator.time_ns
         with self._lock:
             cues = list(self._cues)
             self._cues.clear()
@@ -154,7 +171,7 @@ class CueFollowingSource:
                 delay = min(delay // TICK_PERIOD_NS * TICK_PERIOD_NS, cue.duration_ns - 1)
                 delay = max(delay // TICK_PERIOD_NS * TICK_PERIOD_NS, 0)
             duration = max(cue.duration_ns // TICK_PERIOD_NS, 1) * TICK_PERIOD_NS
-            self._generator.follow(
+            self.generator.follow(
                 ProtocolStep(
                     start_ns=start_ns,
                     duration_ns=duration,
@@ -175,7 +192,7 @@ class CueFollowingSource:
             return
         if self._free is not None and now_ns >= self._free_until_ns:
             step = next(self._free)
-            self._generator.follow(dataclasses.replace(step, start_ns=now_ns))
+            self.generator.follow(dataclasses.replace(step, start_ns=now_ns))
             self._free_until_ns = now_ns + step.duration_ns
 
     def _relax_then_practise(self, start_ns: int, text: str) -> None:
@@ -183,7 +200,7 @@ class CueFollowingSource:
         bridge holds it), then free practice."""
         self._calibration_ends_ns = None
         hold_ns = 3 * NS_PER_S
-        self._generator.follow(
+        self.generator.follow(
             ProtocolStep(
                 start_ns, hold_ns, Condition.ARM_OFF_TABLE_MOTOR_ON, text, Intent.RELAX,
                 Intent.RELAX,

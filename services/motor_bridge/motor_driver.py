@@ -38,6 +38,13 @@ class MotorDriver(Protocol):
     def update(self, now_ns: int) -> None:
         """Advance to ``now_ns`` (monotonic nanoseconds)."""
 
+    @property
+    def connected(self) -> bool:
+        """Whether the driver reaches the motor; when not, the motor's state is unknown."""
+
+    def close(self) -> None:
+        """Release the hardware (the bridge is stopping)."""
+
 
 @dataclass(frozen=True)
 class TendonDynamics:
@@ -94,6 +101,13 @@ class SimulatedMotor:
         self._velocity = 0.0
         self._target: float | None = None  # None: holding in place
         self._time_ns = start_ns
+
+    @property
+    def connected(self) -> bool:
+        return True  # in process: nothing to unplug
+
+    def close(self) -> None:
+        """Nothing to release."""
 
     def command(self, command: MotorCommand) -> None:
         self._target = self.dynamics.target_of(command)

@@ -21,12 +21,14 @@ from dataclasses import replace
 import zenoh
 
 from orthosis.wire import keys
+from orthosis.wire.keys import Modality
 from orthosis.wire.messages import (
     CalibrationMotorCommand,
     FeatureVector,
     IntentMessage,
     ModelAnnouncement,
     MotorCommandMessage,
+    MotorPositionSample,
     MotorState,
     Override,
 )
@@ -39,10 +41,12 @@ from orthosis_services.bus import (
 )
 from orthosis_services.bus.device_runner import DeviceContext, serve_devices
 from orthosis_services.bus.model_follower import Origin
+from orthosis_services.bus.notice import Notice
 from orthosis_services.motor_bridge.behaviour import Outcome
 from orthosis_services.motor_bridge.motion_limits import MotionLimits, SafetySettings
 from orthosis_services.motor_bridge.motor_driver import MotorDriver, SimulatedMotor
 from orthosis_services.motor_bridge.safety import MotorSafety
+from orthosis_services.motor_bridge.serial_motor import SerialMotorDriver, serial_port_opener
 from orthosis_services.motor_bridge.settings import MotorBridgeSettings
 
 SERVICE = "motor_bridge"
@@ -59,6 +63,21 @@ DriverFactory = Callable[[str, int], MotorDriver]
 
 def simulated_driver(_device: str, start_ns: int) -> MotorDriver:
     return SimulatedMotor(start_ns=start_ns)
+
+
+def serial_drivers(settings: MotorBridgeSettings) -> DriverFactory:
+    """The orthosis on the serial port of each device (``--motor serial --port ...``)."""
+    port_of = dict(zip(settings.devices, settings.ports, strict=True))
+
+    def make(device: str, start_ns: int) -> MotorDriver:
+        path = port_of[device]
+        return SerialMotorDriver(
+            serial_port_opener(path, settings.baud),
+            start_ns=start_ns,
+            description=f"{device} serial port {path}",
+        )
+
+    return make
 
 
 class DeviceBridge:
@@ -101,6 +120,14 @@ class DeviceBridge:
         )
         inbox.subscribe(keys.intent(device), IntentMessage, self.on_intent)
         inbox.subscribe(keys.features(device), FeatureVector, self.on_features)
+        if isinstance(driver, SerialMotorDriver):
+            # The line's one reader is the gateway: the encoder comes back over the bus.
+            inbox.subscribe(
+                keys.sensor(device, Modality.MOTOR), MotorPositionSample, self.on_encoder
+            )
+        self._connected = driver.connected
+        if not self._connected:
+            self._events.publish(self._link_notice())
         self._follower = follower if query_model else None
         if self._follower is not None:
             self._follower.query(
@@ -112,6 +139,7 @@ class DeviceBridge:
     def close(self) -> None:
         self._commands.close()
         self._states.close()
+        self.driver.close()
 
     def on_intent(self, received: Received[IntentMessage]) -> None:
         outcome = self.safety.intent(
@@ -148,9 +176,28 @@ class DeviceBridge:
     def on_features(self, received: Received[FeatureVector]) -> None:
         self._apply(self.safety.features(received.message.sensor_time_ns))
 
+    def on_encoder(self, received: Received[MotorPositionSample]) -> None:
+        assert isinstance(self.driver, SerialMotorDriver)
+        sample = received.message
+        self.driver.observe(sample.sensor_time_ns, sample.motor_position_counts)
+
+    def _link_notice(self) -> Notice:
+        if self._connected:
+            return Notice("motor_port_restored", "info", "the motor's port is back")
+        return Notice(
+            "motor_port_lost",
+            "error",
+            "the motor's port is gone (unplugged?): its state is unknown, the device's "
+            "firmware holds it; reconnecting",
+        )
+
     def step(self, now_ns: int) -> None:
         """Advance the motor, check its reading and the wall-time watchdog."""
         self.driver.update(now_ns)
+        if self.driver.connected != self._connected:
+            self._connected = self.driver.connected
+            notice = self._link_notice()
+            self._events.publish(replace(notice, sensor_time_ns=self.safety.sensor_time_ns or None))
         self._apply(self.safety.reading(self.driver.read()))
         self._apply_all(self.safety.tick(now_ns))
 
@@ -168,6 +215,7 @@ class DeviceBridge:
                 holding=behaviour.hold,
                 override_pressed=self.safety.override_pressed,
                 wall_time_ns=time.time_ns(),
+                connected=self._connected,
             )
         )
         self._state_seq += 1
@@ -209,7 +257,8 @@ class DeviceBridge:
 class MotorBridge:
     """The service. Receives an open session; ``serve`` runs until ``stop`` is set.
 
-    ``driver_factory`` is the injection point for real motor drivers (default: simulated).
+    ``driver_factory`` is the injection point for other motor drivers (default: as the
+    settings say, simulated or serial).
     """
 
     def __init__(
@@ -217,11 +266,15 @@ class MotorBridge:
         session: zenoh.Session,
         settings: MotorBridgeSettings,
         *,
-        driver_factory: DriverFactory = simulated_driver,
+        driver_factory: DriverFactory | None = None,
         clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self._session = session
         self._settings = settings
+        if driver_factory is None:
+            driver_factory = (
+                serial_drivers(settings) if settings.motor == "serial" else simulated_driver
+            )
         self._driver_factory = driver_factory
         self._clock_ns = clock_ns
         self._next_state_ns = 0  # when the next motor states are due (the service's clock)

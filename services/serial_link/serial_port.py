@@ -36,7 +36,10 @@ class ByteStream(Protocol):
 class SerialPort:
     """One open serial port (or pty). Reads and writes from one thread each at most."""
 
-    def __init__(self, path: str, baud: int) -> None:
+    def __init__(self, path: str, baud: int, *, discard_pending_input: bool = False) -> None:
+        """``discard_pending_input``: drop what the device sent before the port was opened
+        (the reader's choice; a writer sharing the port must not, it would drop the
+        reader's bytes)."""
         self.path = path
         try:
             # exclusive=False: the gateway reads the line the motor bridge writes to, each
@@ -46,6 +49,9 @@ class SerialPort:
             )
         except (serial.SerialException, ValueError) as error:
             raise OSError(f"cannot open serial port {path}: {error}") from None
+        if discard_pending_input:
+            with contextlib.suppress(serial.SerialException, OSError):
+                self._port.reset_input_buffer()
 
     def read_some(self, timeout_s: float) -> bytes | None:
         try:
@@ -95,8 +101,8 @@ def is_capture_file(path: str) -> bool:
 
 
 def open_stream(path: str, baud: int) -> SerialPort | CaptureFile:
-    """``path`` opened for reading: a capture file as it is, anything else as a serial port.
-    Raises ``OSError`` naming the path."""
+    """``path`` opened for reading: a capture file as it is, anything else as a serial port
+    from what arrives after opening. Raises ``OSError`` naming the path."""
     if is_capture_file(path):
         return CaptureFile(path)
-    return SerialPort(path, baud)
+    return SerialPort(path, baud, discard_pending_input=True)

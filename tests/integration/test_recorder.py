@@ -258,7 +258,7 @@ def test_a_session_of_two_devices_is_recorded_channel_by_channel(
     topics = {channel.topic: channel for channel in summary.channels.values()}
     assert set(topics) == set(published)
     assert all(channel.message_encoding == "json" for channel in topics.values())
-    assert len(summary.schemas) == len(TOPIC_SCHEMAS)  # shared by the devices
+    assert len(summary.schemas) == len(set(TOPIC_SCHEMAS.values()))  # shared by devices, topics
     for channel in topics.values():
         schema_record = summary.schemas[channel.schema_id]
         expected = TOPIC_SCHEMAS[topic_of(channel.topic)]

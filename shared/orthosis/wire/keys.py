@@ -125,3 +125,16 @@ def cue(device: str) -> str:
 
 def calibration_motor(device: str) -> str:
     return f"{device_root(device)}/calibration/motor"
+
+
+# Simulation only: what the simulated subject really intends, published by the device
+# emulator so that a monitor can score live accuracy and the recorder keeps it. Never an
+# input of the pipeline (a real subject has no such topic).
+def simulation_truth(device: str) -> str:
+    return f"{device_root(device)}/simulation/true_intent"
+
+
+def simulation_button(device: str) -> str:
+    """Simulation only: presses the emulated device's physical emergency button (a test or
+    a demo's hand on the device); the device then reports it like any button press."""
+    return f"{device_root(device)}/simulation/button"

@@ -123,12 +123,16 @@ class MotorCommandMessage(SensorMessage):
 
 
 class MotorState(SensorMessage):
+    """The bridge's view of the motor. ``connected`` False: the driver does not reach the
+    motor (a serial port unplugged), so the position is the last known and may be stale."""
+
     position_counts: FiniteFloat
     velocity_counts_per_s: FiniteFloat
     command: MotorCommand
     holding: bool
     override_pressed: bool
     wall_time_ns: NonNegativeInt
+    connected: bool = True
 
 
 class Override(Message):

@@ -54,6 +54,8 @@ TOPIC_SCHEMAS: Mapping[str, type[Message]] = MappingProxyType(
         "ack": Acknowledgement,
         "calibration/cue": Cue,
         "calibration/motor": CalibrationMotorCommand,
+        "simulation/true_intent": LabelSample,
+        "simulation/button": Override,
     }
 )
 

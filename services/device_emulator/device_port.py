@@ -1,0 +1,105 @@
+"""The emulated device's end of its serial line: the master of a pseudo-terminal, whose slave
+is the port the host opens, under a stable name (a symlink, as udev's ``/dev/serial/by-id``
+gives a real device), so that a host can reopen it after an unplug.
+
+The microcontroller never blocks on the host: frames wait in a transmit buffer of
+``TRANSMIT_BUFFER_BYTES``; a frame that does not fit (nobody reads the port) is dropped whole
+and counted, as a firmware's transmit ring overflows, so the line never carries half a frame.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import tty
+from pathlib import Path
+
+TRANSMIT_BUFFER_BYTES = 8_192  # ~0.3 s of every frame at 100 Hz
+
+
+class DevicePort:
+    """A pty whose slave is reachable at ``link``. ``unplug`` and ``plug`` emulate pulling the
+    USB cable and putting it back (the slave's name may change; the link follows)."""
+
+    def __init__(self, link: Path) -> None:
+        self.link = link
+        self.bytes_dropped = 0
+        self._pending = bytearray()
+        self._master: int | None = None
+        self._slave: int | None = None
+        self.plug()
+
+    @property
+    def plugged(self) -> bool:
+        return self._master is not None
+
+    def plug(self) -> None:
+        if self._master is not None:
+            return
+        master, slave = os.openpty()
+        # Raw at once, before any host opens it: with the default line discipline the slave
+        # would echo the device's own frames back to it as if the host had sent them.
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        # The emulator keeps the slave open too, so a host closing its handle does not hang
+        # the line up (EIO on the master) and the settings persist between opens.
+        self._master, self._slave = master, slave
+        temporary = self.link.with_name(self.link.name + ".new")
+        with contextlib.suppress(FileNotFoundError):
+            temporary.unlink()
+        temporary.symlink_to(os.ttyname(slave))
+        temporary.replace(self.link)  # atomic: a host never sees a half-made link
+
+    def unplug(self) -> None:
+        """The cable is pulled: the link disappears and the host's handle hangs up."""
+        with contextlib.suppress(FileNotFoundError):
+            self.link.unlink()
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                os.close(fd)
+        self._master = self._slave = None
+        self._pending.clear()
+
+    def read(self) -> bytes:
+        """What the host wrote since the last call (``b""`` when nothing, or unplugged)."""
+        if self._master is None:
+            return b""
+        chunks = []
+        while True:
+            try:
+                chunk = os.read(self._master, 4096)
+            except BlockingIOError:
+                break
+            except OSError as error:
+                if error.errno == errno.EIO:  # no host has the port open: nothing to read
+                    break
+                raise
+            if not chunk:
+                break
+            chunks.append(chunk)
+        return b"".join(chunks)
+
+    def write(self, data: bytes) -> None:
+        """Queue ``data`` (whole frames) if it fits, then send what the line takes."""
+        if self._master is None or len(self._pending) + len(data) > TRANSMIT_BUFFER_BYTES:
+            self.bytes_dropped += len(data)
+        else:
+            self._pending += data
+        self.flush()
+
+    def flush(self) -> None:
+        if self._master is None or not self._pending:
+            return
+        try:
+            written = os.write(self._master, self._pending)
+        except BlockingIOError:
+            return
+        except OSError as error:
+            if error.errno != errno.EIO:
+                raise
+            return
+        del self._pending[:written]
+
+    def close(self) -> None:
+        self.unplug()
