@@ -2,7 +2,10 @@
 is the port the host opens, under a stable name (a symlink, as udev's ``/dev/serial/by-id``
 gives a real device), so that a host can reopen it after an unplug.
 
-The microcontroller never blocks on the host: frames wait in a transmit buffer of
+Like a USB serial device, it sends only while a host has the port open: frames sent with no
+host are dropped (counted), so a host that opens the port later starts with the present, not
+with a backlog of seconds. The microcontroller never blocks on the host: frames wait in a
+transmit buffer of
 ``TRANSMIT_BUFFER_BYTES``; a frame that does not fit (nobody reads the port) is dropped whole
 and counted, as a firmware's transmit ring overflows, so the line never carries half a frame.
 """
@@ -12,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import select
 import tty
 from pathlib import Path
 
@@ -27,7 +31,6 @@ class DevicePort:
         self.bytes_dropped = 0
         self._pending = bytearray()
         self._master: int | None = None
-        self._slave: int | None = None
         self.plug()
 
     @property
@@ -40,26 +43,35 @@ class DevicePort:
         master, slave = os.openpty()
         # Raw at once, before any host opens it: with the default line discipline the slave
         # would echo the device's own frames back to it as if the host had sent them.
+        # (The settings stay with the pty while its master is open.)
         tty.setraw(slave)
+        name = os.ttyname(slave)
+        os.close(slave)  # from now on only hosts hold it: no host, the master sees a hang-up
         os.set_blocking(master, False)
-        # The emulator keeps the slave open too, so a host closing its handle does not hang
-        # the line up (EIO on the master) and the settings persist between opens.
-        self._master, self._slave = master, slave
+        self._master = master
         temporary = self.link.with_name(self.link.name + ".new")
         with contextlib.suppress(FileNotFoundError):
             temporary.unlink()
-        temporary.symlink_to(os.ttyname(slave))
+        temporary.symlink_to(name)
         temporary.replace(self.link)  # atomic: a host never sees a half-made link
 
     def unplug(self) -> None:
         """The cable is pulled: the link disappears and the host's handle hangs up."""
         with contextlib.suppress(FileNotFoundError):
             self.link.unlink()
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                os.close(fd)
-        self._master = self._slave = None
+        if self._master is not None:
+            os.close(self._master)
+        self._master = None
         self._pending.clear()
+
+    @property
+    def host_connected(self) -> bool:
+        """Whether a host has the port open (the master hangs up when none has)."""
+        if self._master is None:
+            return False
+        poller = select.poll()
+        poller.register(self._master, select.POLLHUP)
+        return not any(events & select.POLLHUP for _, events in poller.poll(0))
 
     def read(self) -> bytes:
         """What the host wrote since the last call (``b""`` when nothing, or unplugged)."""
@@ -81,8 +93,13 @@ class DevicePort:
         return b"".join(chunks)
 
     def write(self, data: bytes) -> None:
-        """Queue ``data`` (whole frames) if it fits, then send what the line takes."""
-        if self._master is None or len(self._pending) + len(data) > TRANSMIT_BUFFER_BYTES:
+        """Queue ``data`` (whole frames) if a host listens and it fits, then send what the
+        line takes."""
+        if not self.host_connected:
+            self._pending.clear()
+            self.bytes_dropped += len(data)
+            return
+        if len(self._pending) + len(data) > TRANSMIT_BUFFER_BYTES:
             self.bytes_dropped += len(data)
         else:
             self._pending += data

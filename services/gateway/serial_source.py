@@ -12,8 +12,8 @@ from orthosis.features.feature_stage import EmgKind
 from orthosis.wire.keys import Modality
 from orthosis_services.gateway.sources import (
     ButtonReading,
+    DeviceReading,
     EmgReading,
-    Reading,
     ScalarReading,
     SourceReport,
 )
@@ -75,7 +75,7 @@ class SerialLineSource:
         self._firmware_link: bool | None = None
         self._device_rx_errors = 0
 
-    def readings(self, stop: threading.Event, report: SourceReport) -> Iterator[Reading]:
+    def readings(self, stop: threading.Event, report: SourceReport) -> Iterator[DeviceReading]:
         splitter = LineSplitter()
         while not stop.is_set():
             stream = self._stream
@@ -136,7 +136,7 @@ class SerialLineSource:
         self.problems[reason] = self.problems.get(reason, 0) + count
         report.problem(reason, text)
 
-    def _accept(self, frame: Frame, report: SourceReport) -> Reading | None:
+    def _accept(self, frame: Frame, report: SourceReport) -> DeviceReading | None:
         if frame.frame_type == "B":
             self._order.reset()
             self._button = self._firmware_link = None

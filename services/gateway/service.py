@@ -44,8 +44,8 @@ from orthosis_services.gateway.settings import GatewaySettings
 from orthosis_services.gateway.simulated_source import CueFollowingSource
 from orthosis_services.gateway.sources import (
     ButtonReading,
+    DeviceReading,
     EmgReading,
-    Reading,
     ScalarReading,
     SensorSource,
     Severity,
@@ -212,7 +212,7 @@ class SensorFeed:
             return "failed"
         return "running"
 
-    def _publish(self, reading: Reading) -> None:
+    def _publish(self, reading: DeviceReading) -> None:
         device, time_ns = self.device, reading.sensor_time_ns
         if isinstance(reading, EmgReading):
             seq = self._next_seq("emg")

@@ -47,7 +47,10 @@ class ButtonReading:
     pressed: bool
 
 
-Reading = EmgReading | ScalarReading | LabelReading | ButtonReading
+Reading = EmgReading | ScalarReading | LabelReading
+"""A sensor or label sample: what recordings hold."""
+DeviceReading = Reading | ButtonReading
+"""What a source yields: a sample, or the device's button (a live device only)."""
 
 
 class SourceReport(Protocol):
@@ -76,6 +79,6 @@ class SensorSource(Protocol):
     @property
     def description(self) -> str: ...
 
-    def readings(self, stop: threading.Event, report: SourceReport) -> Iterator[Reading]: ...
+    def readings(self, stop: threading.Event, report: SourceReport) -> Iterator[DeviceReading]: ...
 
     def close(self) -> None: ...

@@ -7,11 +7,11 @@ import argparse
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from orthosis.wire.keys import check_device_id
 from orthosis_services.bus import DEFAULT_ENDPOINT, BusSettings
-from orthosis_services.launcher.service_plan import SERVICES, parse_services
+from orthosis_services.launcher.service_plan import SERVICES, DeviceSource, parse_services
 from orthosis_services.launcher.state_dir import default_state_dir
 
 
@@ -20,6 +20,7 @@ class LaunchOptions(BaseModel):
 
     devices: tuple[str, ...] = Field(("sim1",), min_length=1)
     seed: int = Field(0, ge=0)
+    source: DeviceSource = "emulator"
     model: Path | None = None
     listen: tuple[str, ...] = Field((DEFAULT_ENDPOINT,), min_length=1)
     state_dir: Path = Field(default_factory=default_state_dir)
@@ -55,6 +56,15 @@ class LaunchOptions(BaseModel):
     def _check_services(cls, value: tuple[str, ...]) -> tuple[str, ...]:
         return parse_services(",".join(value))
 
+    @model_validator(mode="after")
+    def _emulator_only_for_its_source(self) -> LaunchOptions:
+        # Without emulated devices there is no emulator to run (a real device or the scripted
+        # simulated subject takes its place).
+        if self.source != "emulator" and "device_emulator" in self.services:
+            services = tuple(name for name in self.services if name != "device_emulator")
+            object.__setattr__(self, "services", services)  # frozen: set once, validating
+        return self
+
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> LaunchOptions:
         """Raises ``ValueError`` naming the bad option and what is wrong with it."""
@@ -64,6 +74,7 @@ class LaunchOptions(BaseModel):
         given = {
             "devices": tuple(args.devices) if args.devices else None,
             "seed": args.seed,
+            "source": args.source,
             "model": args.model,
             "listen": tuple(args.listen) if args.listen else None,
             "state_dir": args.state_dir,

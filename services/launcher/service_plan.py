@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from orthosis.wire import keys
 from orthosis_services.launcher.process_group import ChildSpec
@@ -15,6 +16,7 @@ from orthosis_services.launcher.process_group import ChildSpec
 # In pipeline order. The names are the packages (``orthosis_services.<name>``) and the
 # services' liveliness names (``keys.alive(device, <name>)``), per docs/pipeline-contract.md.
 SERVICES: tuple[str, ...] = (
+    "device_emulator",
     "gateway",
     "standardiser",
     "inference",
@@ -27,16 +29,23 @@ MODEL_USERS = frozenset({"standardiser", "inference", "oracle"})
 
 # The source starts last, once everything downstream listens, so the first tick is not lost
 # (the recorder sees it too); it stops first, so the others drain in order. The motor bridge
-# outlives the classifier (its watchdog holds the motor), the recorder outlives everyone.
+# outlives the classifier (its watchdog holds the motor), the recorder outlives everyone. The
+# emulated device is hardware: there from the first wave (its ports must exist before the
+# gateway opens them) to the last (a real orthosis stays on when the software stops).
 _START_WAVE = {"gateway": 1}
 # The control plane stops with the source: no change reaches services that are stopping.
 _STOP_PHASE = {
     "gateway": 0, "control_plane": 0, "standardiser": 1, "inference": 1, "oracle": 1,
-    "motor_bridge": 2,
+    "motor_bridge": 2, "device_emulator": 4,
 }  # fmt: skip
-_LAST_STOP_PHASE = 3
+_LAST_STOP_PHASE = 3  # the recorder; then only the emulated hardware
 
 _WILDCARD_HOST = re.compile(r"^(?P<proto>[a-z0-9]+)/(?P<host>0\.0\.0\.0|\[::\])(?P<rest>:.*)$")
+
+
+DeviceSource = Literal["emulator", "simulated"]
+"""``emulator``: the emulated orthosis on a serial line, closed loop (the default);
+``simulated``: the gateway's scripted simulated subject, whose motor follows the script."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +62,18 @@ class PlanInputs:
     control_plane_port: int = 8000
     control_plane_database: Path | None = None
     control_plane_tokens: Path | None = None
+    source: DeviceSource = "emulator"
+    ports_dir: Path | None = None  # the emulator's serial ports
+
+    def ports(self) -> list[str]:
+        """``--port PATH`` for every device, in device order."""
+        if self.ports_dir is None:
+            raise ValueError("the emulated devices need a ports directory")
+        return [
+            argument
+            for device in self.devices
+            for argument in ("--port", str(self.ports_dir / f"{device}.tty"))
+        ]
 
 
 @dataclass(frozen=True)
@@ -87,6 +108,12 @@ def parse_services(text: str) -> tuple[str, ...]:
 
 def service_arguments(name: str, inputs: PlanInputs) -> list[str]:
     """The service's own arguments (after the shared ``--mode/--connect/--device``)."""
+    if name == "device_emulator":
+        if inputs.ports_dir is None:
+            raise ValueError("the device emulator needs a ports directory")
+        return ["--port-dir", str(inputs.ports_dir), "--seed", str(inputs.seed)]
+    if name == "gateway" and inputs.source == "emulator":
+        return ["--source", "serial", *inputs.ports()]
     if name == "gateway":
         # The free-practising subject performs a cue as soon as one arrives, so a calibration
         # started from the control plane records what its labels say.
@@ -104,7 +131,8 @@ def service_arguments(name: str, inputs: PlanInputs) -> list[str]:
             raise ValueError(f"{name} needs a model")
         return ["--model", str(inputs.model_path)]
     if name == "motor_bridge":
-        return ["--model-version", str(inputs.model_version)]
+        motor = ["--motor", "serial", *inputs.ports()] if inputs.source == "emulator" else []
+        return ["--model-version", str(inputs.model_version), *motor]
     if name == "recorder":
         return ["--directory", str(inputs.recordings_dir)]
     if name == "control_plane":

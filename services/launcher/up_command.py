@@ -87,6 +87,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="seed of the simulated subject and of the default model's ensemble (0)",
     )  # fmt: skip
     parser.add_argument(
+        "--source",
+        choices=["emulator", "simulated"],
+        default="emulator",
+        help="emulator: the emulated orthosis on a serial line, closed loop (default); "
+        "simulated: the gateway's scripted subject, whose motor follows the script",
+    )
+    parser.add_argument(
         "--model", type=Path, metavar="FILE",
         help="model file to run (default: train dssm-partial on a simulated calibration)",
     )  # fmt: skip
@@ -189,6 +196,8 @@ def launch(options: LaunchOptions, stop: threading.Event) -> None:
             control_plane_port=options.control_plane_port,
             control_plane_database=access.database if access else None,
             control_plane_tokens=access.tokens_file if access else None,
+            source=options.source,
+            ports_dir=layout.root / "ports",
         )
         services = plan(options.services, inputs)
         with _open_router(options) as router:

@@ -187,8 +187,8 @@ class DeviceBridge:
         return Notice(
             "motor_port_lost",
             "error",
-            "the motor's port is gone (unplugged?): its state is unknown, the device's "
-            "firmware holds it; reconnecting",
+            "the motor's port is not there (unplugged?): its state is unknown, the device's "
+            "firmware holds it on its own timeout; reconnecting",
         )
 
     def step(self, now_ns: int) -> None:

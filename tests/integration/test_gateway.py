@@ -300,7 +300,7 @@ def test_the_serial_adapter_over_a_pty(
 ) -> None:
     master, port = pty_pair
     streams = Streams(collect, "d1")
-    gateway = start_gateway(start_service, "--source", "serial", "--port", port)
+    gateway = start_gateway(start_service, "--source", "serial", "--port", port, "--no-reconnect")
     lines, problems = serial_script()
     for line in lines:
         os.write(master, line)

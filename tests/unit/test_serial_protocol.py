@@ -11,7 +11,7 @@ import pytest
 
 from orthosis.wire.keys import Modality
 from orthosis_services.gateway.serial_source import SerialLineSource
-from orthosis_services.gateway.sources import EmgReading, Reading, ScalarReading
+from orthosis_services.gateway.sources import DeviceReading, EmgReading, ScalarReading
 from orthosis_services.serial_link.frames import (
     FrameError,
     LineSplitter,
@@ -81,7 +81,7 @@ def test_the_serial_source_over_a_capture_file(tmp_path: Path) -> None:
     capture.write_bytes(b"".join(lines))
     source = SerialLineSource(open_stream(str(capture), 115_200))
     report = RecordingReport()
-    readings: list[Reading] = list(source.readings(threading.Event(), report))
+    readings: list[DeviceReading] = list(source.readings(threading.Event(), report))
     source.close()
     assert report.problems == problems
     assert source.problems["frames_lost"] == 3
