@@ -3,6 +3,7 @@ supervision and a clean stop."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -20,6 +21,7 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
+from orthosis.intents import MotorCommand
 from orthosis.wire import keys
 from orthosis.wire.messages import (
     EmgSample,
@@ -27,6 +29,7 @@ from orthosis.wire.messages import (
     FeatureVector,
     IntentMessage,
     JointAngleSample,
+    LabelSample,
     LearnerOutputs,
     MotorCommandMessage,
     MotorPositionSample,
@@ -294,6 +297,7 @@ def test_up_brings_the_whole_pipeline_to_100_hz(
         "learners": Collector(session, keys.learners(device), LearnerOutputs),
         "intent": Collector(session, keys.intent(device), IntentMessage),
         "command": Collector(session, keys.motor_command(device), MotorCommandMessage),
+        "truth": Collector(session, keys.simulation_truth(device), LabelSample),
     }
     for name, collector in streams.items():
         collector.expect(lambda _m: True, what=f"{name} flowing", timeout_s=60)
@@ -327,11 +331,15 @@ def test_up_brings_the_whole_pipeline_to_100_hz(
     # Tick k lies at k·10 ms of sensor time (up to the stream's origin).
     origins = {m.sensor_time_ns - m.seq * TICK_NS for m in [*intents.seen, *classifier]}
     assert len(origins) == 1, sorted(origins)[:5]
+    assert_encoder_follows_each_switch(streams["command"], streams["motor"])
+    streams["truth"].drain()
+    truth = in_window(streams["truth"].seen, start_ns, window_ns)
+    assert len(truth) >= 0.95 * expected_ticks, f"simulation truth: {len(truth)} in the window"
     for collector in streams.values():
         collector.close()
 
     children = children_of(launcher.process.pid)
-    assert len(children) == 7, children
+    assert len(children) == 8, children
     assert_stopped_cleanly(launcher, children)
     assert_finished_recording(
         launcher,
@@ -340,7 +348,60 @@ def test_up_brings_the_whole_pipeline_to_100_hz(
         keys.learners(device),
         keys.intent(device),
         keys.motor_command(device),
+        keys.simulation_truth(device),
     )
+
+
+MOTION_COUNTS = 20.0  # well above the encoder's rounding, far below a 5,000-count stroke
+RESPONSE_NS = 1_500 * MS
+
+
+def command_switches(
+    commands: list[MotorCommandMessage], until_ns: int
+) -> list[tuple[int, MotorCommand]]:
+    """Where the classifier's command changes, up to ``until_ns`` of sensor time."""
+    classifier = [m for m in commands if m.source == "classifier"]
+    return [
+        (now.sensor_time_ns, now.command)
+        for before, now in itertools.pairwise(classifier)
+        if now.command != before.command and now.sensor_time_ns <= until_ns
+    ]
+
+
+def assert_encoder_follows_each_switch(
+    commands: Collector[MotorCommandMessage],
+    encoder: Collector[MotorPositionSample],
+    *,
+    switches_wanted: int = 3,
+    timeout_s: float = 60.0,
+) -> None:
+    """At every switch of the classifier's command, the emulated motor's encoder (which the
+    device reports, closing the loop) moves in the commanded direction within 1.5 s. Waits
+    for ``switches_wanted`` switches (the subject holds each intent for seconds)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        commands.drain()
+        encoder.drain()
+        last_ns = max((m.sensor_time_ns for m in encoder.seen), default=0)
+        switches = command_switches(commands.seen, last_ns - RESPONSE_NS)
+        if len(switches) >= switches_wanted or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert len(switches) >= switches_wanted, f"the classifier switched only at {switches}"
+    positions = sorted((m.sensor_time_ns, m.motor_position_counts) for m in encoder.seen)
+    for time_ns, command in switches:
+        start = [counts for t, counts in positions if t <= time_ns]
+        after = [counts for t, counts in positions if time_ns < t <= time_ns + RESPONSE_NS]
+        assert start, f"no encoder sample before the switch at {time_ns / 1e9:.2f} s"
+        assert after, f"no encoder sample after the switch at {time_ns / 1e9:.2f} s"
+        if command == MotorCommand.RETRACT_TENDON:
+            moved = max(after) - start[-1]
+        else:
+            moved = start[-1] - min(after)
+        assert moved >= MOTION_COUNTS, (
+            f"{command.name} at {time_ns / 1e9:.2f} s: the encoder moved {moved:.0f} counts "
+            "that way within 1.5 s"
+        )
 
 
 # --- deployment examples -------------------------------------------------------------------
