@@ -1,5 +1,5 @@
-"""The gateway: bring devices' sensors onto the bus, simulated, replayed from a lab CSV log or
-read from a serial port."""
+"""The gateway: bring devices' sensors onto the bus, simulated, replayed from a lab CSV log,
+read from a serial port or from a Myo armband over Bluetooth LE."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import signal
 from orthosis.errors import OrthosisError
 from orthosis_services.bus import parse_service_settings, run_service, service_parser
 from orthosis_services.gateway.csv_source import CsvSource
+from orthosis_services.gateway.myo_source import MyoSource, bleak_connector
 from orthosis_services.gateway.serial_source import SerialLineSource
 from orthosis_services.gateway.service import SERVICE, Gateway
 from orthosis_services.gateway.settings import GatewaySettings
@@ -44,6 +45,9 @@ def open_sources(settings: GatewaySettings) -> dict[str, SensorSource]:
                 )
             elif settings.source == "csv":
                 sources[device] = CsvSource(settings.recording_of(index))
+            elif settings.source == "myo":
+                address = settings.myo_addresses[index]
+                sources[device] = MyoSource(bleak_connector(address), description=f"Myo {address}")
             else:
                 sources[device] = _serial_source(settings.ports[index], settings)
     except (OrthosisError, OSError):

@@ -12,7 +12,7 @@ from pydantic_settings import NoDecode, SettingsConfigDict
 from orthosis_services.bus.device_settings import split_comma_list
 from orthosis_services.bus.service_settings import DeviceServiceSettings, cli_flag
 
-SourceKind = Literal["simulated", "csv", "serial"]
+SourceKind = Literal["simulated", "csv", "serial", "myo"]
 Pacing = Literal["realtime", "asap", "lockstep"]
 
 _SIMULATED = cli_flag(group="simulated source")
@@ -64,6 +64,12 @@ class GatewaySettings(DeviceServiceSettings):
         "when it returns, instead of ending the source",
         json_schema_extra=cli_flag(group="serial source"),
     )
+    myo_addresses: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="Bluetooth address of the Myo armband (macOS: its CoreBluetooth UUID), "
+        "one per device",
+        json_schema_extra=cli_flag("--myo-address", metavar="ADDR", group="myo source"),
+    )
     pacing: Pacing = Field(
         "realtime", description="when samples are published", json_schema_extra=_PACING
     )
@@ -93,7 +99,7 @@ class GatewaySettings(DeviceServiceSettings):
         json_schema_extra=cli_flag(metavar="SERVICE"),
     )
 
-    @field_validator("recordings", "ports", "wait_for", mode="before")
+    @field_validator("recordings", "ports", "myo_addresses", "wait_for", mode="before")
     @classmethod
     def _split_lists(cls, value: Any) -> Any:
         return split_comma_list(value)
@@ -107,12 +113,18 @@ class GatewaySettings(DeviceServiceSettings):
             raise ValueError(f"source serial needs one --port per device ({n})")
         if self.source == "serial" and self.pacing == "lockstep":
             raise ValueError("pacing lockstep cannot hold back a live serial device")
+        if self.source == "myo" and len(self.myo_addresses) != n:
+            raise ValueError(f"source myo needs one --myo-address per device ({n})")
+        if self.source == "myo" and self.pacing == "lockstep":
+            raise ValueError("pacing lockstep cannot hold back a live Myo armband")
         if self.follow_cues and (self.source != "simulated" or self.script != "free"):
             raise ValueError("--follow-cues is only for source simulated with script free")
         if self.source != "csv" and self.recordings:
             raise ValueError("--recording is only for source csv")
         if self.source != "serial" and self.ports:
             raise ValueError("--port is only for source serial")
+        if self.source != "myo" and self.myo_addresses:
+            raise ValueError("--myo-address is only for source myo")
         return self
 
     def recording_of(self, index: int) -> Path:

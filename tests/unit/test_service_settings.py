@@ -49,6 +49,8 @@ PUBLISHED_FLAGS: dict[str, set[str]] = {
         "--no-follow-cues", "--emg-kind", "--duration-s", "--recording", "--port", "--baud",
         "--pacing", "--speed", "--lockstep-timeout-s", "--lockstep-window", "--linger",
         "--no-linger", "--wait-for",
+        "--reconnect", "--no-reconnect",
+        "--myo-address",
     },
     "standardiser": STREAM_FLAGS | {
         "--model", "--emg-kind", "--envelope-window-samples", "--max-time-jump-s",
