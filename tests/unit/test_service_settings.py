@@ -18,6 +18,7 @@ from pydantic_settings import SettingsConfigDict
 from orthosis_services import bus
 from orthosis_services.bus.service_settings import ServiceSettings, cli_flag, environment_only
 from orthosis_services.control_plane.settings import ControlPlaneSettings
+from orthosis_services.device_emulator.settings import EmulatorSettings
 from orthosis_services.gateway.settings import GatewaySettings
 from orthosis_services.inference.settings import InferenceSettings
 from orthosis_services.motor_bridge.settings import MotorBridgeSettings
@@ -33,6 +34,7 @@ SETTINGS: dict[str, type[ServiceSettings]] = {
     "motor_bridge": MotorBridgeSettings,
     "recorder": RecorderSettings,
     "control_plane": ControlPlaneSettings,
+    "device_emulator": EmulatorSettings,
 }
 SHARED_FLAGS = {
     "--log-level", "--mode", "--connect", "--listen", "--multicast-scouting",
@@ -60,7 +62,11 @@ PUBLISHED_FLAGS: dict[str, set[str]] = {
     "oracle": MODEL_FLAGS,
     "motor_bridge": STREAM_FLAGS | {
         "--model-version", "--watchdog-timeout-ms", "--calibration-lapse-s", "--state-rate-hz",
-        "--query-model", "--no-query-model",
+        "--query-model", "--no-query-model", "--motor", "--port", "--baud",
+    },
+    "device_emulator": {
+        "--device", "--event-interval-s", "--port-dir", "--seed", "--emg-kind",
+        "--heartbeat-timeout-ms",
     },
     "recorder": {
         "--device", "--event-interval-s", "--key-expression", "--output", "--directory",
