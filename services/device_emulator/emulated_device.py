@@ -36,7 +36,47 @@ class TickTruth:
     motor_position_counts: float
 
 
+class EmulatedOrthosis:
+    """The device without its port: bytes from the host in, bytes to the host out, one tick
+    at a time. Deterministic: the same seed and the same host bytes at the same ticks give
+    the same bytes out."""
+
+    def __init__(
+        self, seed: int, *, emg_kind: EmgKind = "envelope", heartbeat_timeout_us: int
+    ) -> None:
+        self.firmware = Firmware(heartbeat_timeout_us=heartbeat_timeout_us)
+        self.subject = CueFollowingSource(seed, emg_kind=emg_kind, motor_control="device")
+        self._uplink = Uplink()
+        self.ticks = 0
+        self.boot_frame = self._uplink.boot(0)
+
+    @property
+    def time_us(self) -> int:
+        """The device's clock: microseconds since power-up, at the start of the next tick."""
+        return self.ticks * TICK_US
+
+    def tick(self, received: bytes, report: SourceReport) -> tuple[bytes, TickTruth]:
+        """One tick: take what the host sent, drive the motor, send the tick's frames."""
+        now_us = self.time_us
+        self.firmware.receive(received, now_us)
+        self.subject.generator.drive_motor(self.firmware.drive(now_us))
+        streams = self.subject.next_block(1, report)
+        sent = self._uplink.tick(
+            streams, button_pressed=self.firmware.button_pressed,
+            status=self.firmware.status(now_us),
+        )  # fmt: skip
+        self.ticks += 1
+        truth = TickTruth(
+            sensor_time_ns=int(streams.labels.tick_times_ns[0]),
+            intent=Intent(int(streams.labels.intents[0])),
+            motor_position_counts=float(np.asarray(streams.motor.values)[0]),
+        )
+        return sent, truth
+
+
 class EmulatedDevice:
+    """An ``EmulatedOrthosis`` on its serial port."""
+
     def __init__(
         self,
         device: str,
@@ -47,36 +87,18 @@ class EmulatedDevice:
         heartbeat_timeout_us: int,
     ) -> None:
         self.device = device
-        self.firmware = Firmware(heartbeat_timeout_us=heartbeat_timeout_us)
-        self.subject = CueFollowingSource(seed, emg_kind=emg_kind, motor_control="device")
+        self.orthosis = EmulatedOrthosis(
+            seed, emg_kind=emg_kind, heartbeat_timeout_us=heartbeat_timeout_us
+        )
+        self.firmware = self.orthosis.firmware
+        self.subject = self.orthosis.subject
         self.port = DevicePort(link)
-        self._uplink = Uplink()
-        self.ticks = 0
-        self.port.write(self._uplink.boot(0))
-
-    @property
-    def time_us(self) -> int:
-        """The device's clock: microseconds since power-up, at the start of the next tick."""
-        return self.ticks * TICK_US
+        self.port.write(self.orthosis.boot_frame)
 
     def tick(self, report: SourceReport) -> TickTruth:
-        now_us = self.time_us
-        self.firmware.receive(self.port.read(), now_us)
-        self.subject.generator.drive_motor(self.firmware.drive(now_us))
-        streams = self.subject.next_block(1, report)
-        self.port.write(
-            self._uplink.tick(
-                streams,
-                button_pressed=self.firmware.button_pressed,
-                status=self.firmware.status(now_us),
-            )
-        )
-        self.ticks += 1
-        return TickTruth(
-            sensor_time_ns=int(streams.labels.tick_times_ns[0]),
-            intent=Intent(int(streams.labels.intents[0])),
-            motor_position_counts=float(np.asarray(streams.motor.values)[0]),
-        )
+        sent, truth = self.orthosis.tick(self.port.read(), report)
+        self.port.write(sent)
+        return truth
 
     def unplug(self) -> None:
         self.port.unplug()

@@ -113,9 +113,10 @@ class CueFollowingSource:
     from the gateway's subscription to ``keys.cue``); then the subject performs each cue
     from its sensor time (or the next block, if that has passed) until the next one, and
     the simulated motor moves as the cue's protocol step says (``motor_control="script"``)
-    or where the device drives it (``"device"``: the device emulator's closed loop). After the final cue, or
-    ``CUE_LAPSE_NS`` past a step's end without another, it relaxes for one step and returns
-    to free practice. Labels are the runner's to publish, so this source yields none."""
+    or where the device drives it (``"device"``: the device emulator's closed loop). After
+    the final cue, or ``CUE_LAPSE_NS`` past a step's end without another, it relaxes for one
+    step and returns to free practice. Labels are the runner's to publish, so this source
+    yields none."""
 
     live = False
 

@@ -18,6 +18,7 @@ from orthosis.intents import MotorCommand
 from orthosis.sim.simulated_subject import SimulatedSubject
 from orthosis.wire.keys import Modality
 from orthosis_services.device_emulator.device_port import DevicePort
+from orthosis_services.device_emulator.emulated_device import EmulatedOrthosis
 from orthosis_services.device_emulator.firmware import Firmware, FirmwareStatus
 from orthosis_services.device_emulator.uplink import Uplink
 from orthosis_services.gateway.serial_source import SerialLineSource
@@ -259,3 +260,39 @@ def test_a_pty_echo_would_not_fool_the_firmware() -> None:
     finally:
         os.close(master)
         os.close(slave)
+
+
+def run_orthosis(seed: int, ticks: int) -> tuple[bytes, list[int]]:
+    """An emulated orthosis commanded by a scripted host: retract at tick 20, silence from
+    tick 60 (the heartbeat lapses), the button from tick 120."""
+    orthosis = EmulatedOrthosis(seed, heartbeat_timeout_us=250 * MS_US)
+    sent = [orthosis.boot_frame]
+    truths = []
+    for tick in range(ticks):
+        host = b""
+        if 20 <= tick < 60 and tick % 5 == 0:
+            host = encode_frame("C", tick, tick * 10 * MS_US, (MOTOR_RETRACT,))
+        orthosis.firmware.button_pressed = tick >= 120
+        out, truth = orthosis.tick(host, _Quiet())
+        sent.append(out)
+        truths.append(int(truth.intent))
+    return b"".join(sent), truths
+
+
+def test_the_emulated_orthosis_is_deterministic_for_a_seed() -> None:
+    first, truths = run_orthosis(5, 160)
+    again, truths_again = run_orthosis(5, 160)
+    other, _ = run_orthosis(6, 160)
+    assert first == again
+    assert truths == truths_again
+    assert first != other
+    motor = [
+        r.value
+        for r in uplink_readings(first)
+        if isinstance(r, ScalarReading) and r.modality == Modality.MOTOR
+    ]
+    assert motor[20] == motor[0]  # held until the first command
+    assert motor[59] > motor[21] + 1_000  # retracting while commanded
+    held = motor[90:120]  # 250 ms after the last command the firmware holds
+    assert max(held) == min(held)
+    assert motor[159] > motor[119] + 500  # the button retracts without any host
