@@ -16,7 +16,15 @@ import pytest
 
 from orthosis.intents import Intent, MotorCommand
 from orthosis.wire import keys
-from orthosis.wire.messages import Cue, Event, IntentMessage, LabelSample, MotorCommandMessage
+from orthosis.wire.keys import Modality
+from orthosis.wire.messages import (
+    Cue,
+    Event,
+    IntentMessage,
+    LabelSample,
+    MotorCommandMessage,
+    MotorPositionSample,
+)
 from orthosis_services.control_plane.calibration import practice_protocol
 from tests.integration.conftest import Collect, Collector, StartService
 from tests.integration.control_plane_harness import (
@@ -30,6 +38,20 @@ from tests.integration.control_plane_harness import (
 CALIBRATION = f"/api/devices/{DEVICE}/calibration"
 # The practice protocol takes ~12 s of wall time; training and deployment on two shared cores.
 DONE_TIMEOUT_S = 120.0
+
+
+def start_emulated_pipeline(start_service: StartService, model: Path, ports: Path) -> None:
+    """The pipeline on the emulated orthosis's serial line: its subject hears the cues, the
+    bridge drives its motor through the line, the gateway reads its sensors."""
+    device, model_flag = ["--device", DEVICE], ["--model", str(model)]
+    port = ["--port", str(ports / f"{DEVICE}.tty")]
+    start_service("device_emulator", "device_emulator", [DEVICE], *device, "--port-dir",
+                  str(ports))  # fmt: skip
+    start_service("motor_bridge", "motor_bridge", [DEVICE], *device, "--model-version", "0",
+                  "--motor", "serial", *port)  # fmt: skip
+    for name in ("oracle", "inference", "standardiser"):
+        start_service(name, name, [DEVICE], *device, *model_flag)
+    start_service("gateway", "gateway", [DEVICE], *device, "--source", "serial", *port)
 
 
 def start_cue_following_pipeline(start_service: StartService, model: Path) -> None:
@@ -103,6 +125,7 @@ class Rig:
     commands: Collector[MotorCommandMessage]
     events: Collector[Event]
     intents: Collector[IntentMessage]
+    encoder: Collector[MotorPositionSample]
 
 
 @pytest.fixture
@@ -111,18 +134,27 @@ def rig(
     start_control_plane: StartControlPlane,
     model_path: Path,
     collect: Collect,
+    request: pytest.FixtureRequest,
+    tmp_path: Path,
 ) -> Rig:
+    """``request.param`` (indirect): ``"simulated"`` (the gateway's cue-following subject,
+    the default) or ``"emulated"`` (the emulated orthosis, closed loop)."""
     cues = collect(keys.cue(DEVICE), Cue)
     labels = collect(keys.label(DEVICE), LabelSample)
     commands = collect(keys.motor_command(DEVICE), MotorCommandMessage)
     events = collect(keys.events(DEVICE), Event)
     intents = collect(keys.intent(DEVICE), IntentMessage)
-    start_cue_following_pipeline(start_service, model_path)
+    encoder = collect(keys.sensor(DEVICE, Modality.MOTOR), MotorPositionSample)
+    if getattr(request, "param", "simulated") == "emulated":
+        start_emulated_pipeline(start_service, model_path, tmp_path / "ports")
+    else:
+        start_cue_following_pipeline(start_service, model_path)
     control_plane = start_control_plane()
     wait_for_gateway(control_plane)
-    return Rig(control_plane, cues, labels, commands, events, intents)
+    return Rig(control_plane, cues, labels, commands, events, intents, encoder)
 
 
+@pytest.mark.parametrize("rig", ["simulated", "emulated"], indirect=True)
 def test_calibration_trains_deploys_and_inference_adopts_the_model(rig: Rig) -> None:
     cues, labels, commands = rig.cues, rig.labels, rig.commands
     events, intents, control_plane = rig.events, rig.intents, rig.control_plane
@@ -162,6 +194,10 @@ def test_calibration_trains_deploys_and_inference_adopts_the_model(rig: Rig) -> 
     driven = [c.command for c in commands.drain() if c.source == "calibration"]
     assert MotorCommand.RETRACT_TENDON in driven
     assert driven[-1] == MotorCommand.EXTEND_TENDON
+    # And the motor really went there (the simulated subject's scripted one, or the
+    # emulated one through the serial line): retracted during the open steps.
+    rig.encoder.drain()
+    assert max(m.motor_position_counts for m in rig.encoder.seen) > 4_000
     events.expect(
         lambda e: e.service == "motor_bridge" and e.kind == "calibration_ended",
         what="the bridge ending calibration control",
