@@ -6,10 +6,15 @@ What moves the motor, highest precedence first:
    limit holds the motor until readings are back within limits. A runaway or a broken encoder
    is not something any command can be trusted to fix, so not even the override drives then.
 2. **Override pressed** — retract the tendon (the hand opens), whatever the classifier says,
-   and whether or not intents arrive.
-3. **Override released** — extend the tendon (the hand can close), as the paper's button does,
-   until the next fresh intent; then control returns to the classifier, starting from
-   "extend" (so a relax intent keeps the hand where the release put it).
+   and whether or not intents arrive. The override has two origins (``override_origins``):
+   the device's emergency button (``keys.override``) and the therapists' override from the
+   control plane (``keys.therapist_override``). It is pressed while *any* origin is pressed:
+   one person letting go must not close the hand another one holds open. An origin repeating
+   its state changes nothing; each change is an event naming the origin.
+3. **Override released** — when the last pressed origin releases: extend the tendon (the hand
+   can close), as the paper's button does, until the next fresh intent; then control returns
+   to the classifier, starting from "extend" (so a relax intent keeps the hand where the
+   release put it).
 4. **Calibration** — while a calibration runs, the protocol's motor command
    (``CalibrationMotorCommand`` on ``keys.calibration_motor``) instead of the classifier's.
    The runner repeats it faster than ``watchdog_timeout_s``: when it falls silent for longer,
@@ -63,6 +68,7 @@ from orthosis_services.motor_bridge.calibration_watch import (
 from orthosis_services.motor_bridge.held_intents import HeldIntents
 from orthosis_services.motor_bridge.motion_limits import MotionLimits, SafetySettings
 from orthosis_services.motor_bridge.motor_driver import MotorReading
+from orthosis_services.motor_bridge.override_origins import OverrideOrigin, OverrideOrigins
 
 
 class MotorSafety:
@@ -83,7 +89,8 @@ class MotorSafety:
         )
         self._classifier_command = INITIAL_MOTOR_COMMAND
         self._fresh = False  # a fresh intent arrived and the watchdog has not expired since
-        self._override: OverrideState = "none"
+        self._override: OverrideState = "none"  # of all origins together
+        self._override_origins = OverrideOrigins()
         self._fault: str | None = None
         self._last_seq = 0
         self._last_sensor_time_ns: int | None = None
@@ -211,21 +218,23 @@ class MotorSafety:
                 outcomes.append(expired)
         return tuple(outcomes)
 
-    def override(self, message: Override) -> Outcome:
-        if message.pressed and self._override != "pressed":
+    @property
+    def override_pressed_by(self) -> tuple[OverrideOrigin, ...]:
+        """The origins pressing the override now (empty when it is not pressed)."""
+        return self._override_origins.pressing
+
+    def override(self, message: Override, origin: OverrideOrigin) -> Outcome:
+        """One origin's override message: pressed or released by that origin."""
+        change = self._override_origins.press(origin, pressed=message.pressed)
+        if change is None:
+            return Outcome()  # a repeat of this origin's state changes nothing
+        if change.pressed and not change.was_pressed:
             self._override = "pressed"
-            event = Notice("override_pressed", "warning", "override: retracting tendon")
-        elif not message.pressed and self._override == "pressed":
+        elif change.was_pressed and not change.pressed:
             self._override = "released"
             self._classifier_command = MotorCommand.EXTEND_TENDON
-            event = Notice(
-                "override_released",
-                "info",
-                "override released: extending tendon until the next fresh intent",
-            )
-        else:
-            return Outcome()  # a repeat of the current state changes nothing
-        return self._apply((event,))
+        # Otherwise another origin still presses: the motor's behaviour stays, the event says who.
+        return self._apply((change.notice,))
 
     def model(self, model_version: int, *, now_ns: int) -> tuple[Outcome, ...]:
         """An announced version becomes the current one; then the intents held for it."""

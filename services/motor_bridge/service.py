@@ -1,6 +1,7 @@
 """The motor bridge: intents in, motor commands out, safety first, one state per device.
 
-Per device it subscribes to ``intent``, ``override``, ``model``, ``features`` (the sensor
+Per device it subscribes to ``intent``, ``override`` (the device's button) and
+``override/therapist`` (the control plane's), ``model``, ``features`` (the sensor
 clock of the sensor-time watchdog) and ``calibration/motor`` (a running calibration),
 drives a ``MotorDriver`` as ``MotorSafety`` decides, and
 publishes a ``MotorCommandMessage`` per processed intent and per safety action, a
@@ -91,7 +92,10 @@ class DeviceBridge:
         driver.hold()  # held until the first fresh intent
         urgent = Precedence.URGENT
         # Override and model first when input queues up: both change what an intent means.
-        inbox.subscribe(keys.override(device), Override, self.on_override, precedence=urgent)
+        inbox.subscribe(keys.override(device), Override, self.on_button, precedence=urgent)
+        inbox.subscribe(
+            keys.therapist_override(device), Override, self.on_therapist, precedence=urgent
+        )
         follower = context.follow_model(device, self.on_model)
         inbox.subscribe(
             keys.calibration_motor(device),
@@ -129,8 +133,13 @@ class DeviceBridge:
                 newest=NEWEST_VERSIONS,
             )
 
-    def on_override(self, received: Received[Override]) -> None:
-        self._apply(self.safety.override(received.message))
+    def on_button(self, received: Received[Override]) -> None:
+        """The device's emergency button."""
+        self._apply(self.safety.override(received.message, "button"))
+
+    def on_therapist(self, received: Received[Override]) -> None:
+        """The therapists' override, from the control plane."""
+        self._apply(self.safety.override(received.message, "therapist"))
 
     def on_model(self, received: Received[ModelAnnouncement], origin: Origin) -> None:
         """An announcement on ``keys.model``, or a queryable's reply: what it runs, possibly

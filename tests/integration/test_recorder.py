@@ -100,6 +100,9 @@ def session_of(device: str) -> dict[str, list[Message]]:
         stream(keys.override(d), 2, 0, lambda s, t: {
             "device": d, "seq": s, "pressed": s == 0, "wall_time_ns": time.time_ns(),
         }),
+        stream(keys.therapist_override(d), 2, 0, lambda s, t: {
+            "device": d, "seq": s + 1, "pressed": s == 0, "wall_time_ns": time.time_ns(),
+        }),
         stream(keys.cue(d), 1, 0, lambda s, t: {
             "device": d, "calibration_id": "c1", "seq": 0, "protocol": "practice", "step": 0,
             "steps": 1, "condition": 3, "text": "Open your hand", "instruction": Intent.OPEN,
@@ -258,7 +261,8 @@ def test_a_session_of_two_devices_is_recorded_channel_by_channel(
     topics = {channel.topic: channel for channel in summary.channels.values()}
     assert set(topics) == set(published)
     assert all(channel.message_encoding == "json" for channel in topics.values())
-    assert len(summary.schemas) == len(TOPIC_SCHEMAS)  # shared by the devices
+    # One per message type, shared by the devices and by the topics of one type (override).
+    assert len(summary.schemas) == len(set(TOPIC_SCHEMAS.values()))
     for channel in topics.values():
         schema_record = summary.schemas[channel.schema_id]
         expected = TOPIC_SCHEMAS[topic_of(channel.topic)]

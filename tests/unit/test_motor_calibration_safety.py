@@ -85,13 +85,13 @@ def test_the_end_holds_until_a_fresh_intent_resumes_from_the_last_command(
 
 def test_the_override_wins_over_the_calibration(safety: MotorSafety) -> None:
     safety.calibration(command(0, EXTEND), received_ns=0)
-    pressed = safety.override(Override(device="d1", seq=0, pressed=True, wall_time_ns=0))
+    pressed = safety.override(Override(device="d1", seq=0, pressed=True, wall_time_ns=0), "button")
     assert pressed.decision is not None
     assert pressed.decision.behaviour == Behaviour(RETRACT, "override", hold=False)
     during = safety.calibration(command(1, EXTEND), received_ns=10 * MS)
     assert during.decision is None  # nothing changes for the motor
     assert safety.behaviour == Behaviour(RETRACT, "override", hold=False)
-    safety.override(Override(device="d1", seq=1, pressed=False, wall_time_ns=0))
+    safety.override(Override(device="d1", seq=1, pressed=False, wall_time_ns=0), "button")
     assert safety.behaviour == Behaviour(EXTEND, "override", hold=False)
     back = safety.calibration(command(2, RETRACT), received_ns=20 * MS)
     assert "override_cleared" in kinds(back)

@@ -5,6 +5,8 @@ limits."""
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from orthosis.intents import Intent, MotorCommand
 from orthosis.wire.messages import IntentMessage, Override
@@ -12,6 +14,7 @@ from orthosis_services.motor_bridge.behaviour import Behaviour, Outcome
 from orthosis_services.motor_bridge.held_intents import MAX_HELD_INTENTS
 from orthosis_services.motor_bridge.motion_limits import MotionLimits, SafetySettings
 from orthosis_services.motor_bridge.motor_driver import MotorReading
+from orthosis_services.motor_bridge.override_origins import OVERRIDE_ORIGINS, OverrideOrigin
 from orthosis_services.motor_bridge.safety import MotorSafety
 from tests.message_builders import intent_message
 
@@ -277,7 +280,7 @@ def test_the_number_of_held_intents_is_bounded(safety: MotorSafety) -> None:
 
 def test_override_wins_over_the_classifier(safety: MotorSafety) -> None:
     send(safety, intent_message(1, Intent.CLOSE), 0)
-    pressed = safety.override(override_message(1, pressed=True))
+    pressed = safety.override(override_message(1, pressed=True), "button")
     assert pressed.decision is not None
     assert pressed.decision.behaviour == Behaviour(RETRACT, "override", hold=False)
     assert kinds(pressed) == ["override_pressed"]
@@ -290,15 +293,15 @@ def test_override_wins_over_the_classifier(safety: MotorSafety) -> None:
 
 def test_override_wins_over_the_watchdog(safety: MotorSafety) -> None:
     send(safety, intent_message(1, Intent.CLOSE), 0)
-    safety.override(override_message(1, pressed=True))
+    safety.override(override_message(1, pressed=True), "button")
     assert safety.tick(10 * TIMEOUT) == ()
     assert safety.behaviour == Behaviour(RETRACT, "override", hold=False)
 
 
 def test_release_extends_then_the_classifier_resumes_from_extend(safety: MotorSafety) -> None:
     send(safety, intent_message(1, Intent.OPEN), 0)  # classifier: retract
-    safety.override(override_message(1, pressed=True))
-    released = safety.override(override_message(2, pressed=False))
+    safety.override(override_message(1, pressed=True), "button")
+    released = safety.override(override_message(2, pressed=False), "button")
     assert released.decision is not None
     assert released.decision.behaviour == Behaviour(EXTEND, "override", hold=False)
     assert kinds(released) == ["override_released"]
@@ -312,9 +315,109 @@ def test_release_extends_then_the_classifier_resumes_from_extend(safety: MotorSa
 
 
 def test_repeated_override_states_change_nothing(safety: MotorSafety) -> None:
-    assert safety.override(override_message(1, pressed=False)) == Outcome()  # nothing pressed
-    safety.override(override_message(2, pressed=True))
-    assert safety.override(override_message(3, pressed=True)) == Outcome()
+    # Nothing pressed: releasing changes nothing.
+    assert safety.override(override_message(1, pressed=False), "button") == Outcome()
+    safety.override(override_message(2, pressed=True), "button")
+    assert safety.override(override_message(3, pressed=True), "button") == Outcome()
+
+
+def test_an_origin_repeating_its_state_changes_nothing_while_another_presses(
+    safety: MotorSafety,
+) -> None:
+    send(safety, intent_message(1, Intent.CLOSE), 0)
+    safety.override(override_message(1, pressed=True), "button")
+    assert safety.override(override_message(1, pressed=False), "therapist") == Outcome()
+    safety.override(override_message(2, pressed=True), "therapist")
+    assert safety.override(override_message(3, pressed=True), "therapist") == Outcome()
+    assert safety.override(override_message(2, pressed=True), "button") == Outcome()
+    assert safety.override_pressed_by == ("button", "therapist")
+
+
+@pytest.mark.parametrize("first", ["button", "therapist"])
+def test_pressed_by_both_stays_pressed_until_the_last_releases(
+    safety: MotorSafety, first: OverrideOrigin
+) -> None:
+    second: OverrideOrigin = "therapist" if first == "button" else "button"
+    send(safety, intent_message(1, Intent.CLOSE), 0)  # classifier: extend
+    pressed = safety.override(override_message(1, pressed=True), first)
+    assert pressed.decision is not None
+    assert pressed.decision.behaviour == Behaviour(RETRACT, "override", hold=False)
+    assert [(e.kind, e.details) for e in pressed.events] == [
+        ("override_pressed", {"origin": first, "pressed_by": [first]})
+    ]
+
+    also = safety.override(override_message(1, pressed=True), second)
+    assert also.decision is None  # already retracting: nothing new for the motor
+    assert kinds(also) == ["override_also_pressed"]
+    assert also.events[0].details["origin"] == second
+
+    # One lets go, the other still holds: the hand stays open, through intents too.
+    one_released = safety.override(override_message(2, pressed=False), first)
+    assert one_released.decision is None
+    assert kinds(one_released) == ["override_still_pressed"]
+    assert one_released.events[0].details == {"origin": first, "pressed_by": [second]}
+    assert safety.override_pressed_by == (second,)
+    during = send(safety, intent_message(2, Intent.CLOSE), 10 * MS)
+    assert during.decision is not None
+    assert during.decision.behaviour == Behaviour(RETRACT, "override", hold=False)
+    assert kinds(during) == []  # not cleared: the override is still pressed
+
+    last_released = safety.override(override_message(2, pressed=False), second)
+    assert last_released.decision is not None
+    assert last_released.decision.behaviour == Behaviour(EXTEND, "override", hold=False)
+    assert [(e.kind, e.details) for e in last_released.events] == [
+        ("override_released", {"origin": second, "pressed_by": []})
+    ]
+    assert not safety.override_pressed
+    resumed = send(safety, intent_message(3, Intent.OPEN), 20 * MS)
+    assert resumed.decision is not None
+    assert resumed.decision.behaviour == Behaviour(RETRACT, "classifier", hold=False)
+    assert "override_cleared" in kinds(resumed)
+
+
+def test_a_press_after_the_release_presses_again_before_any_intent(safety: MotorSafety) -> None:
+    send(safety, intent_message(1, Intent.CLOSE), 0)
+    safety.override(override_message(1, pressed=True), "therapist")
+    safety.override(override_message(2, pressed=False), "therapist")  # extending, "released"
+    again = safety.override(override_message(1, pressed=True), "button")
+    assert again.decision is not None
+    assert again.decision.behaviour == Behaviour(RETRACT, "override", hold=False)
+    assert kinds(again) == ["override_pressed"]
+
+
+def test_an_unknown_origin_is_refused(safety: MotorSafety) -> None:
+    with pytest.raises(ValueError, match="origin 'pedal'"):
+        safety.override(override_message(1, pressed=True), "pedal")  # type: ignore[arg-type]
+    assert not safety.override_pressed
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(OVERRIDE_ORIGINS), st.booleans()), max_size=30))
+def test_the_override_is_pressed_exactly_while_some_origin_presses(
+    presses: list[tuple[OverrideOrigin, bool]],
+) -> None:
+    safety = MotorSafety(SafetySettings(watchdog_timeout_s=0.1), model_version=1)
+    send(safety, intent_message(1, Intent.CLOSE), 0)
+    state = dict.fromkeys(OVERRIDE_ORIGINS, False)
+    ever_pressed = False
+    for seq, (origin, pressed) in enumerate(presses, start=1):
+        outcome = safety.override(override_message(seq, pressed=pressed), origin)
+        was_pressed = any(state.values())
+        changed = state[origin] != pressed
+        state[origin] = pressed
+        assert safety.override_pressed == any(state.values())
+        assert safety.override_pressed_by == tuple(o for o in OVERRIDE_ORIGINS if state[o])
+        # One event per change of an origin, none for a repeat; the motor is told something
+        # only when the override as a whole is pressed or released.
+        assert len(outcome.events) == int(changed)
+        assert (outcome.decision is not None) == (was_pressed != any(state.values()))
+        ever_pressed = ever_pressed or any(state.values())
+        if any(state.values()):
+            assert safety.behaviour == Behaviour(RETRACT, "override", hold=False)
+        elif ever_pressed:  # released: extend until the next fresh intent
+            assert safety.behaviour == Behaviour(EXTEND, "override", hold=False)
+        else:
+            assert safety.behaviour == Behaviour(EXTEND, "classifier", hold=False)
 
 
 def test_motion_limit_fault_holds_even_against_the_override(safety: MotorSafety) -> None:
@@ -324,7 +427,7 @@ def test_motion_limit_fault_holds_even_against_the_override(safety: MotorSafety)
     assert fault.decision.behaviour.hold
     assert kinds(fault) == ["motion_limit"]
     assert fault.events[0].severity == "error"
-    assert safety.override(override_message(1, pressed=True)).decision is None
+    assert safety.override(override_message(1, pressed=True), "button").decision is None
     during = send(safety, intent_message(2, Intent.OPEN), 10 * MS)
     assert during.decision is not None
     assert during.decision.behaviour.hold

@@ -3,8 +3,10 @@
 The core builds key strings only; it never touches Zenoh. Layout:
 ``orthosis/<device>/sensors/<modality>``, ``.../features``, ``.../learners``, ``.../intent``,
 ``.../motor/command``, ``.../motor/state``, ``.../label``, ``.../model``, ``.../config``,
-``.../override``, ``.../events``, ``.../ack`` (acknowledgements of config and model),
-``.../oracle/status``; presence as liveliness tokens under ``orthosis/<device>/alive/``.
+``.../override`` (the device's emergency button), ``.../override/therapist`` (the therapists'
+override, from the control plane), ``.../events``, ``.../ack`` (acknowledgements of config
+and model), ``.../oracle/status``; presence as liveliness tokens under
+``orthosis/<device>/alive/``.
 """
 
 from __future__ import annotations
@@ -83,7 +85,14 @@ def config(device: str) -> str:
 
 
 def override(device: str) -> str:
+    """The device's own emergency button (the gateway publishes it from the device)."""
     return f"{device_root(device)}/override"
+
+
+def therapist_override(device: str) -> str:
+    """The therapists' override (the control plane's page): a key of its own, so that the
+    motor bridge knows each origin's state and a release of one never cancels the other."""
+    return f"{device_root(device)}/override/therapist"
 
 
 def events(device: str) -> str:

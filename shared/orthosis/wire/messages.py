@@ -132,7 +132,9 @@ class MotorState(SensorMessage):
 
 
 class Override(Message):
-    """Emergency button: pressed → retract tendon (hand opens), released → extend."""
+    """Emergency override: pressed → retract tendon (hand opens), released → extend. Two
+    origins, each on its own key with its own ``seq``: the device's button and the therapists'
+    override (``keys.override``, ``keys.therapist_override``)."""
 
     seq: NonNegativeInt
     pressed: bool

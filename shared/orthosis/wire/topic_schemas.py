@@ -50,6 +50,7 @@ TOPIC_SCHEMAS: Mapping[str, type[Message]] = MappingProxyType(
         "motor/command": MotorCommandMessage,
         "motor/state": MotorState,
         "override": Override,
+        "override/therapist": Override,
         "events": Event,
         "ack": Acknowledgement,
         "calibration/cue": Cue,
