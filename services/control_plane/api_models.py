@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from orthosis.algorithm.algorithm_config import OracleSettings, Thresholds
 
@@ -28,6 +28,11 @@ class DeviceStatus(BaseModel):
     rates_hz: dict[str, float] = Field(description="messages per second by topic, recent window")
     last_error: str | None = Field(description="the latest warning or error event")
     watchdog: Watchdog = Field(description="source of the latest motor command")
+    therapist_override: bool = Field(
+        False,
+        description="the therapists' override is pressed (as this control plane last "
+        "published it; the device's own button is not included)",
+    )
 
 
 class ConfigView(BaseModel):
@@ -112,3 +117,31 @@ class StreamItem(BaseModel):
     motor_command: MotorCommandName | None
     model_version: int
     config_version: int
+
+
+class OverrideRequest(BaseModel):
+    """The therapists' "hold to open". Strictly a JSON boolean: an emergency command is never
+    guessed from ``"yes"``, ``1`` or ``"false"``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    pressed: StrictBool = Field(
+        description="true: retract the tendon (the hand opens) whatever the classifier says; "
+        "false: release (extend until the next fresh intent, then the classifier)"
+    )
+
+
+class OverrideView(BaseModel):
+    """The therapists' override of a device, as this control plane last published it."""
+
+    device: str
+    pressed: bool
+    seq: int | None = Field(
+        description="the published Override's seq (counts the device's overrides, across "
+        "restarts); null: not published since this control plane started"
+    )
+    wall_time_ns: int | None = Field(description="when it was published (ns since 1970)")
+    by: str | None = Field(description="the therapist who published it")
+    motor_bridge_online: bool = Field(
+        description="a motor bridge serves the device (else the override reaches nothing)"
+    )

@@ -26,6 +26,7 @@ from orthosis_services.control_plane.errors import (
     CorruptSnapshotError,
     ModelUnavailableError,
     NotAcknowledgedError,
+    PublishFailedError,
     SnapshotNotFoundError,
     UnknownDeviceError,
 )
@@ -35,11 +36,13 @@ from orthosis_services.control_plane.routes.calibration import calibration_route
 from orthosis_services.control_plane.routes.config import config_router
 from orthosis_services.control_plane.routes.devices import devices_router
 from orthosis_services.control_plane.routes.health import health_router
+from orthosis_services.control_plane.routes.override import override_router
 from orthosis_services.control_plane.routes.snapshots import snapshots_router
 from orthosis_services.control_plane.routes.stream import stream_router
 from orthosis_services.control_plane.settings import ControlPlaneSettings
 from orthosis_services.control_plane.snapshots import Snapshots
 from orthosis_services.control_plane.store import Store
+from orthosis_services.control_plane.therapist_override import TherapistOverrides
 
 logger = logging.getLogger(__name__)
 
@@ -64,6 +67,7 @@ def create_app(
     link = PipelineLink(session, store, settings)
     config_changes = ConfigChanges(store, link, ack_timeout_s=settings.ack_timeout_s)
     snapshots = Snapshots(store, link, settings)
+    overrides = TherapistOverrides(session, store, link.board)
     calibrations = Calibrations(
         CalibrationDeps(
             session=session,
@@ -83,14 +87,17 @@ def create_app(
             # cancelled (its motor held by the bridge at once, its final cue given) rather
             # than dying with its daemon thread and leaving the bridge to time out.
             calibrations.close()
+            # Likewise a held override is released rather than left to nobody (see
+            # docs/control-plane.md: what happens when the holder goes away).
+            overrides.close()
             link.close()
             store.close()
 
     app = FastAPI(
         title="orthosis control plane",
         version=API_VERSION,
-        description="Therapists tune thresholds, manage model snapshots and calibrate; "
-        "monitors watch. Every call needs `Authorization: Bearer <token>`.",
+        description="Therapists tune thresholds, manage model snapshots, calibrate and hold "
+        "the override; monitors watch. Every call needs `Authorization: Bearer <token>`.",
         lifespan=lifespan,
     )
     app.state.token_registry = registry
@@ -104,12 +111,13 @@ def create_app(
     _add_error_handlers(app)
     app.add_middleware(UnexpectedErrorAnswer)
     app.include_router(health_router(), prefix="/api")
-    app.include_router(devices_router(link, store), prefix="/api")
+    app.include_router(devices_router(link, store, overrides), prefix="/api")
     app.include_router(config_router(link, config_changes), prefix="/api")
     app.include_router(snapshots_router(link, snapshots, store), prefix="/api")
     app.include_router(audit_router(store), prefix="/api")
     app.include_router(stream_router(link), prefix="/api")
     app.include_router(calibration_router(calibrations), prefix="/api")
+    app.include_router(override_router(link, overrides), prefix="/api")
     # Last: the page at "/" must not shadow any /api route.
     app.mount("/", StaticFiles(directory=STATIC_DIRECTORY, html=True), name="page")
     return app
@@ -137,6 +145,7 @@ def _add_error_handlers(app: FastAPI) -> None:
         CorruptSnapshotError: 409,
         ChangeRejectedError: 409,
         ModelUnavailableError: 502,
+        PublishFailedError: 502,
         NotAcknowledgedError: 504,
     }
     for error_type, code in statuses.items():

@@ -52,7 +52,7 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         403: "the token's role may not do this",
         404: "unknown device or snapshot",
         409: "conflict with the current state",
-        502: "the pipeline answered with something unusable",
+        502: "the pipeline answered with something unusable, or the bus refused to publish",
         504: "the pipeline did not confirm in time",
     }
     return {code: {"model": ErrorBody, "description": descriptions[code]} for code in codes}

@@ -39,3 +39,7 @@ class ModelUnavailableError(ControlPlaneError):
 
 class ChangeRejectedError(ControlPlaneError):
     """The pipeline refused a change (e.g. a model of another lineage); the text says why."""
+
+
+class PublishFailedError(ControlPlaneError):
+    """The bus refused a message the control plane had to publish (the session closing)."""

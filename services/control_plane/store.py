@@ -106,6 +106,7 @@ class AuditRow(AuditEntry):
     wall_time_ns: int
 
 
+_AUDIT_COLUMNS = "who, role, device, action, before, after, id, wall_time_ns"
 _SNAPSHOT_COLUMNS = (
     "id, device, name, note, created_wall_ns, created_by, automatic, model_version, oracle_updates"
 )
@@ -242,16 +243,24 @@ class Store:
     def audit_entries(
         self, *, device: str | None = None, after_id: int = 0, limit: int = 100
     ) -> list[AuditRow]:
-        query = "SELECT who, role, device, action, before, after, id, wall_time_ns FROM audit"
+        query = f"SELECT {_AUDIT_COLUMNS} FROM audit"
         query += " WHERE id > ?" + (" AND device = ?" if device is not None else "")
         parameters: tuple[Any, ...] = (after_id,) if device is None else (after_id, device)
         with self._lock:
             rows = self._connection.execute(query + " ORDER BY id LIMIT ?", (*parameters, limit))
             fetched = rows.fetchall()
-        return [
-            AuditRow(r[0], r[1], r[2], r[3], json.loads(r[4]), json.loads(r[5]), r[6], r[7])
-            for r in fetched
-        ]
+        return [_audit_row_of(row) for row in fetched]
+
+    def latest_audited(self, actions: tuple[str, ...]) -> dict[str, AuditRow]:
+        """Per device, its newest audit entry of one of ``actions``."""
+        marks = ", ".join("?" for _ in actions)
+        query = (
+            f"SELECT {_AUDIT_COLUMNS} FROM audit JOIN (SELECT max(id) AS newest FROM audit"
+            f" WHERE action IN ({marks}) GROUP BY device) ON id = newest"
+        )
+        with self._lock:
+            fetched = self._connection.execute(query, actions).fetchall()
+        return {row.device: row for row in map(_audit_row_of, fetched)}
 
     def _insert_audit(self, entry: AuditEntry) -> None:
         self._connection.execute(
@@ -276,6 +285,10 @@ class _Transaction:
 
     def __exit__(self, exc_type: object, exc: object, traceback: object) -> None:
         self._connection.execute("COMMIT" if exc_type is None else "ROLLBACK")
+
+
+def _audit_row_of(r: tuple[Any, ...]) -> AuditRow:
+    return AuditRow(r[0], r[1], r[2], r[3], json.loads(r[4]), json.loads(r[5]), r[6], r[7])
 
 
 def _snapshot_of(row: tuple[Any, ...]) -> SnapshotRow:

@@ -1,8 +1,9 @@
 """The control plane's page in a real browser (headless Chromium through Selenium) against
 the real services: moving a threshold slider makes inference apply the new config (its
 ``config_applied`` event on the bus) and the page show the applied version; the calibration
-flow shows the protocol's cues in large print and cancels. Screenshots go to
-``tests/artefacts/`` (git-ignored), or ``$ORTHOSIS_TEST_ARTEFACTS``."""
+flow shows the protocol's cues in large print and cancels; holding a device's "hold to open"
+button presses the therapists' override, letting go (or sliding off) releases it.
+Screenshots go to ``tests/artefacts/`` (git-ignored), or ``$ORTHOSIS_TEST_ARTEFACTS``."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from orthosis.wire import keys
-from orthosis.wire.messages import Event
+from orthosis.wire.messages import Event, MotorCommandMessage, Override
 from orthosis_services.control_plane.calibration import practice_protocol
 from tests.integration.conftest import Collect, StartService
 from tests.integration.control_plane_harness import (
@@ -23,6 +24,7 @@ from tests.integration.control_plane_harness import (
     StartControlPlane,
     start_pipeline,
 )
+from tests.integration.motor_bridge_harness import EXTEND, RETRACT, start_bridge
 from tests.integration.test_calibration import wait_for_gateway
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -182,6 +184,54 @@ def test_slider_change_reaches_inference_and_the_page_shows_the_applied_version(
         what="the bridge holding the motor after the cancel",
     )
     # No request of the whole session failed: the page shows every error it gets.
+    error = by_testid(browser, "error")
+    assert error.is_displayed() is False, f"{error.text}\n{control_plane.service.log()}"
+
+
+def test_holding_the_override_button_opens_the_hand_and_letting_go_releases_it(
+    start_service: StartService,
+    start_control_plane: StartControlPlane,
+    collect: Collect,
+    browser: WebDriver,
+) -> None:
+    commands = collect(keys.motor_command(DEVICE), MotorCommandMessage)
+    published = collect(keys.therapist_override(DEVICE), Override)
+    # The override needs no intents: pressed and released both drive the motor themselves.
+    start_bridge(start_service, [DEVICE])
+    control_plane = start_control_plane("--device", DEVICE)
+    browser.get(f"{control_plane.base_url}/#token={THERAPIST_TOKEN}")
+    state = f"override-state-{DEVICE}"
+    wait_text(browser, state, lambda text: text == "released", "the override released")
+    button = by_testid(browser, f"override-{DEVICE}")
+    assert DEVICE in button.text
+
+    ActionChains(browser).click_and_hold(button).perform()
+    assert published.expect(lambda m: True, what="the press").pressed
+    pressed = commands.expect(lambda m: m.source == "override", what="the override's command")
+    assert pressed.command == RETRACT
+    wait_text(browser, state, lambda text: text.startswith("pressed"), "the override pressed")
+    assert button.get_attribute("aria-pressed") == "true"
+    browser.save_screenshot(str(artefacts_directory() / "control-plane-override.png"))
+
+    ActionChains(browser).release().perform()  # pointerup
+    assert not published.expect(lambda m: True, what="the release").pressed
+    released = commands.expect(lambda m: m.source == "override", what="the release's command")
+    assert released.command == EXTEND
+    wait_text(browser, state, lambda text: text == "released", "the override released")
+
+    # Sliding off the button lets go too (pointerleave), the pointer still down.
+    ActionChains(browser).click_and_hold(button).perform()
+    assert published.expect(lambda m: True, what="the second press").pressed
+    ActionChains(browser).move_by_offset(0, 400).perform()
+    assert not published.expect(lambda m: True, what="the release by leaving").pressed
+    wait_text(browser, state, lambda text: text == "released", "the override released")
+    ActionChains(browser).release().perform()
+    with control_plane.client() as client:
+        audited = [
+            (entry["who"], entry["action"])
+            for entry in client.get("/api/audit", params={"device": DEVICE}).json()
+        ]
+    assert audited == [("alice", "override_pressed"), ("alice", "override_released")] * 2
     error = by_testid(browser, "error")
     assert error.is_displayed() is False, f"{error.text}\n{control_plane.service.log()}"
 

@@ -126,3 +126,23 @@ def test_an_unknown_stored_format_version_is_refused(tmp_path: Path, model: Mode
     with pytest.raises(CorruptSnapshotError, match="stored format version 7 is not supported"):
         store.snapshot_model(row.id)
     store.close()
+
+
+def test_the_newest_audited_entry_of_some_actions_per_device(tmp_path: Path) -> None:
+    # The therapists' override continues its seq from here after a restart.
+    store = Store(tmp_path / "cp.sqlite3")
+    assert store.latest_audited(("override_pressed", "override_released")) == {}
+    for device, action, seq in [
+        ("d1", "override_pressed", 1), ("d1", "override_released", 2),
+        ("d2", "override_pressed", 1), ("d1", "set_thresholds", 99),
+    ]:  # fmt: skip
+        store.audit(AuditEntry("alice", "therapist", device, action, None, {"seq": seq}))
+    latest = store.latest_audited(("override_pressed", "override_released"))
+    assert {device: (row.action, row.after) for device, row in latest.items()} == {
+        "d1": ("override_released", {"seq": 2}),
+        "d2": ("override_pressed", {"seq": 1}),
+    }
+    [(device, row)] = store.latest_audited(("set_thresholds",)).items()
+    assert (device, row.after, row.who) == ("d1", {"seq": 99}, "alice")
+    assert row.id == 4
+    store.close()

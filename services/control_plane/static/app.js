@@ -19,6 +19,7 @@ const state = {
   thresholdsInFlight: false,
   thresholdsQueued: false,
   calibrationTimer: null,
+  overrides: new Map(),  // device -> the state of its "hold to open" button (see below)
 };
 
 const $ = (id) => document.getElementById(id);
@@ -90,9 +91,9 @@ function clearError() {
   $("error").textContent = "";
 }
 
-async function api(method, path, body) {
+async function api(method, path, body, options = {}) {
   const headers = { Authorization: `Bearer ${state.token}` };
-  const init = { method, headers };
+  const init = { method, headers, ...options };
   if (body !== undefined) {
     headers["Content-Type"] = "application/json";
     init.body = JSON.stringify(body);
@@ -124,7 +125,10 @@ async function api(method, path, body) {
 const enc = encodeURIComponent;
 
 async function loadDevices() {
+  const asked = performance.now();
   const devices = await api("GET", "/api/devices");
+  // First: the emergency buttons never wait for (or fail with) the selected device's panels.
+  showOverrides(devices, asked);
   const select = $("device");
   const known = new Set(devices.map((d) => d.device));
   const current = state.device && known.has(state.device) ? state.device : null;
@@ -442,6 +446,148 @@ async function cancelCalibration() {
   }
 }
 
+// --- hold to open ----------------------------------------------------------------------------
+// One button per device. Pressed while a pointer (or Space/Enter) is down on it; every way a
+// hold can end releases it: pointerup, pointercancel, pointerleave, the button losing focus,
+// the window losing focus, the page being hidden or closed. Requests go one at a time per
+// device, so that a release can never overtake its press on the way to the server.
+
+function overrideEntry(device) {
+  return state.overrides.get(device);
+}
+
+function showOverrides(devices, asked) {
+  const names = devices.map((d) => d.device);
+  const list = $("override-list");
+  // Rebuilt only when the devices change: never pull a button from under a holding finger.
+  if (names.join("\n") !== Array.from(state.overrides.keys()).join("\n")) {
+    for (const device of state.overrides.keys()) {
+      if (!names.includes(device)) holdOverride(device, false);
+    }
+    const kept = new Map();
+    list.replaceChildren(
+      ...names.map((device) => {
+        const entry = state.overrides.get(device) || makeOverride(device);
+        kept.set(device, entry);
+        return entry.element;
+      })
+    );
+    state.overrides = kept;
+  }
+  for (const status of devices) {
+    const entry = overrideEntry(status.device);
+    // What the server published (by this page or another), unless this page has sent a
+    // change since the status was asked for (the status would be older than its answer).
+    if (entry && !entry.inFlight && !entry.pending && entry.answeredAt < asked) {
+      entry.sent = Boolean(status.therapist_override);
+    }
+    if (entry) renderOverride(entry);
+  }
+}
+
+function makeOverride(device) {
+  const element = document.createElement("div");
+  element.className = "override";
+  const button = document.createElement("button");
+  button.type = "button";
+  button.className = "hold";
+  button.textContent = `Hold to open ${device}`;
+  button.dataset.testid = `override-${device}`;
+  button.setAttribute("aria-pressed", "false");
+  const label = document.createElement("span");
+  label.className = "override-state muted";
+  label.dataset.testid = `override-state-${device}`;
+  element.append(button, label);
+  // wanted: held on this page; sent: what the server published (null: unknown); pending: a
+  // change of wanted not sent yet (every press is sent, even when the server says pressed
+  // already: a motor bridge restarted meanwhile learns it).
+  const entry = {
+    device, element, button, label, wanted: false, sent: false, pending: false, inFlight: false,
+    answeredAt: -Infinity,
+  };
+
+  button.addEventListener("pointerdown", (event) => {
+    if (event.button !== 0) return;  // the primary button, a finger or a pen only
+    event.preventDefault();
+    holdOverride(device, true);
+  });
+  for (const type of ["pointerup", "pointercancel", "pointerleave", "lostpointercapture", "blur"]) {
+    button.addEventListener(type, () => holdOverride(device, false));
+  }
+  button.addEventListener("keydown", (event) => {
+    if ((event.key === " " || event.key === "Enter") && !event.repeat) {
+      event.preventDefault();
+      holdOverride(device, true);
+    }
+  });
+  button.addEventListener("keyup", (event) => {
+    if (event.key === " " || event.key === "Enter") holdOverride(device, false);
+  });
+  button.addEventListener("contextmenu", (event) => event.preventDefault());  // long press
+  return entry;
+}
+
+function renderOverride(entry) {
+  entry.button.classList.toggle("held", entry.wanted);
+  entry.button.setAttribute("aria-pressed", String(entry.wanted));
+  let text = "released";
+  if (entry.inFlight) text = "sending…";
+  else if (entry.sent === null) text = "unknown: press and let go to release";
+  else if (entry.sent) text = "pressed: the hand opens";
+  entry.label.textContent = text;
+  entry.label.classList.toggle("pressed", entry.sent === true);
+}
+
+function holdOverride(device, pressed) {
+  const entry = overrideEntry(device);
+  if (!entry || entry.wanted === pressed) return;  // e.g. pointerleave right after pointerup
+  entry.wanted = pressed;
+  entry.pending = true;
+  renderOverride(entry);
+  sendOverride(entry);
+}
+
+async function sendOverride(entry) {
+  if (entry.inFlight || !entry.pending) return;
+  entry.pending = false;
+  entry.inFlight = true;
+  const pressed = entry.wanted;
+  let ok = false;
+  try {
+    // keepalive: a release sent as the page closes still reaches the server.
+    const answer = await api("PUT", `/api/devices/${enc(entry.device)}/override`,
+      { pressed }, { keepalive: true });
+    entry.sent = answer.pressed;
+    ok = true;
+    clearError();
+  } catch (error) {
+    entry.sent = null;  // not known: the next change is sent, whatever it is
+    showError(error);
+  } finally {
+    entry.inFlight = false;
+    entry.answeredAt = performance.now();
+    renderOverride(entry);
+  }
+  // Changed meanwhile (released while the press travelled): send the latest. Not after a
+  // failure, which would retry forever; the next press or release tries again.
+  if (ok && entry.pending) sendOverride(entry);
+}
+
+function releaseAllOverrides(event) {
+  const leaving = event && event.type === "pagehide";
+  for (const entry of state.overrides.values()) {
+    if (leaving && entry.inFlight && entry.wanted) {
+      // The page is going: no time to wait for the press's answer before the release.
+      entry.wanted = false;
+      entry.pending = false;
+      api("PUT", `/api/devices/${enc(entry.device)}/override`, { pressed: false },
+        { keepalive: true }).catch(() => {});
+    } else {
+      holdOverride(entry.device, false);
+    }
+  }
+}
+
 // --- start ------------------------------------------------------------------------------------
 
 async function refresh() {
@@ -469,6 +615,11 @@ function main() {
   $("snapshot-form").addEventListener("submit", saveSnapshot);
   $("calibration-start").addEventListener("click", startCalibration);
   $("calibration-cancel").addEventListener("click", cancelCalibration);
+  window.addEventListener("blur", releaseAllOverrides);
+  window.addEventListener("pagehide", releaseAllOverrides);
+  document.addEventListener("visibilitychange", () => {
+    if (document.visibilityState === "hidden") releaseAllOverrides();
+  });
   requestAnimationFrame(drawPlot);
   refresh();
   setInterval(refresh, STATUS_PERIOD_MS);
