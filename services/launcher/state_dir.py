@@ -8,6 +8,7 @@ Layout (default ``$XDG_STATE_HOME/orthosis``, i.e. ``~/.local/state/orthosis``):
     logs/<run>/launcher.log          the launcher's own log
     logs/<run>/pids.json             the running children (for an operator after a crash)
     logs/latest -> <run>
+    ports/<device>.tty               the emulated devices' serial ports (links to their ptys)
 """
 
 from __future__ import annotations
@@ -53,6 +54,11 @@ class StateLayout:
         temporary.symlink_to(run, target_is_directory=True)
         temporary.replace(latest)  # atomic: never a moment without "latest"
         return layout
+
+    @property
+    def ports(self) -> Path:
+        """Where the device emulator puts each device's serial port (it creates the folder)."""
+        return self.root / "ports"
 
     def write_pids(self, pids: Mapping[str, int]) -> None:
         path = self.run_logs / "pids.json"

@@ -197,7 +197,7 @@ def launch(options: LaunchOptions, stop: threading.Event) -> None:
             control_plane_database=access.database if access else None,
             control_plane_tokens=access.tokens_file if access else None,
             source=options.source,
-            ports_dir=layout.root / "ports",
+            ports_dir=layout.ports,
         )
         services = plan(options.services, inputs)
         with _open_router(options) as router:

@@ -48,6 +48,9 @@ def where_to_look(
             f"  keys        {keys.everything(device)}  (presence: {keys.alive(device, '*')})"
         )
     lines.append(f"  topics      {', '.join(TOPIC_SCHEMAS)}")  # every topic a device has
+    if any(s.name == "device_emulator" for s in services):
+        ports = ", ".join(str(layout.ports / f"{d}.tty") for d in options.devices)
+        lines.append(f"  device      emulated orthosis on serial port(s) {ports}")
     if model is not None:
         lines.append(f"  model       {model.path} (version {model.version}, {model.origin})")
     if recording is not None:
