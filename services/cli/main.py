@@ -12,6 +12,7 @@ from orthosis_services.cli import (
     experiment_command,
     study_command,
     train_command,
+    trial_command,
 )
 from orthosis_services.launcher import up_command
 from orthosis_services.recordings import recording_command
@@ -23,6 +24,7 @@ SUBCOMMANDS: tuple[tuple[str, ModuleType, str], ...] = (
     ("train", train_command, "train a method on a labelled recording and write a model file"),
     ("study", study_command, "run the evaluation protocols on the real data sets"),
     ("experiment", experiment_command, "the paper's study on synthetic subjects: Table II, Fig. 3"),
+    ("trial", trial_command, "the paper's online functional task in closed loop, every method"),
     ("recording", recording_command, "inspect, repair or import MCAP recordings"),
     ("replay", replay_command, "publish a recording's sensor topics back into a running pipeline"),
 )
