@@ -49,14 +49,19 @@ def markdown_table(runs: Sequence[MethodRun]) -> str:
 def markdown_report(config: TrialConfig, runs: Sequence[MethodRun], command: str) -> str:
     """The table with what produced it."""
     duration = runs[0].score.duration_s if runs else 0.0
-    effects = [name for name, on in config.effects.model_dump().items() if not on]
+    switches = config.effects.model_dump()
+    off = [name for name, on in switches.items() if not on]
+    if not off:
+        effects = "every simulator effect on"
+    elif len(off) == len(switches):
+        effects = "every simulator effect off"
+    else:
+        effects = "simulator effects all on except " + ", ".join(off)
     return "\n".join(
         [
             f"Functional task (pick and handover) in closed loop: simulated subject "
             f"{config.subject_seed}, ensemble seed {config.seed}, {config.cycles} cycles "
-            f"({duration:.1f} s of sensor time per method), simulator effects "
-            + ("all on" if not effects else "all on except " + ", ".join(effects))
-            + ".",
+            f"({duration:.1f} s of sensor time per method), {effects}.",
             "",
             f"`{command}`",
             "",
