@@ -30,6 +30,7 @@ from orthosis.intents import MotorCommand
 from orthosis.model.model_file import Method, Model
 from orthosis.protocols import ProtocolStep
 from orthosis.recording import Recording
+from orthosis.sim.simulated_session import MotorDrive
 from orthosis.sim.simulated_subject import (
     ProtocolScript,
     SessionGenerator,
@@ -61,8 +62,12 @@ DEVICE = "trial"
 RECORDING = 0  # calibration and task share one wearing of the armband (its placement)
 TASK_STREAM = 0x7A5C  # the task's timing: its own generator stream of the subject's seed
 TICK_S = TICK_PERIOD_NS / 1e9
-_CODE_OF_DRIVE = {"hold": HOLD, "extend": int(MotorCommand.EXTEND_TENDON)}
-_CODE_OF_DRIVE["retract"] = int(MotorCommand.RETRACT_TENDON)
+# What the firmware drives, in the trace's command codes.
+_CODE_OF_DRIVE: dict[MotorDrive, int] = {
+    "hold": HOLD,
+    "extend": int(MotorCommand.EXTEND_TENDON),
+    "retract": int(MotorCommand.RETRACT_TENDON),
+}
 
 
 class TrialConfig(BaseModel):
