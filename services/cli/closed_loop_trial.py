@@ -249,7 +249,8 @@ class ClosedLoop:
                 seq=self._override_seq,
                 pressed=pressed,
                 wall_time_ns=block * TICK_PERIOD_NS,
-            )
+            ),
+            "button",
         )
         self._override_seq += 1
 
