@@ -33,6 +33,9 @@ READ_TIMEOUT_S = 0.1  # how soon a blocked read notices a stop
 RECONNECT_INTERVAL_S = 0.5
 _SCALAR_MODALITIES = {"M": Modality.MOTOR, "J": Modality.IMU, "P": Modality.PRESSURE}
 _MOTOR_MODES = {0: "hold", 1: "extend", 2: "retract"}
+# The button's state is passed on at every change and repeated this often, so that a motor
+# bridge that restarted while it was held learns it (a repeat changes nothing in a bridge).
+BUTTON_REPEAT_NS = 1_000_000_000
 
 Opener = Callable[[], ByteStream]
 """Opens the port again (raises ``OSError`` while it is absent); None: never reconnect."""
@@ -47,10 +50,10 @@ class SerialLineSource:
     lines) and the line is dropped; ``problems`` counts them (gaps by the frames lost).
 
     Frames: ``I`` (two IMUs) becomes the joint angle, finger minus back of the hand; ``K``
-    a ``ButtonReading`` when the button changes; ``S`` (status) a warning notice when the
-    firmware starts holding the motor for want of host commands, and an info notice when
-    commands are back; ``B`` (boot) resets sequences and clocks, as a ``device_boot``
-    notice.
+    a ``ButtonReading`` when the button changes, and once a second as it stays; ``S``
+    (status) a warning notice when the firmware starts holding the motor for want of host
+    commands, and an info notice when commands are back; ``B`` (boot) resets sequences and
+    clocks, as a ``device_boot`` notice.
 
     The stream's end ends the source, unless ``reopen`` is given: then the port is reported
     lost (an error notice), reopened every ``RECONNECT_INTERVAL_S`` until it is back or
@@ -72,6 +75,7 @@ class SerialLineSource:
         self.problems: dict[str, int] = {}
         self._order = FrameOrder()
         self._button: bool | None = None
+        self._button_sent_ns: int | None = None
         self._firmware_link: bool | None = None
         self._device_rx_errors = 0
 
@@ -126,7 +130,7 @@ class SerialLineSource:
                 continue
             # The device may have rebooted meanwhile; if not, its numbering simply goes on.
             self._order.reset()
-            self._button = self._firmware_link = None
+            self._button = self._firmware_link = self._button_sent_ns = None
             report.notice("serial_port_restored", f"{self.description} is back")
             return True
         return False
@@ -139,7 +143,7 @@ class SerialLineSource:
     def _accept(self, frame: Frame, report: SourceReport) -> DeviceReading | None:
         if frame.frame_type == "B":
             self._order.reset()
-            self._button = self._firmware_link = None
+            self._button = self._firmware_link = self._button_sent_ns = None
             self._device_rx_errors = 0
             report.notice(
                 "device_boot",
@@ -170,9 +174,11 @@ class SerialLineSource:
             return ScalarReading(time_ns, Modality.IMU, finger - hand)
         if frame.frame_type == "K":
             pressed = frame.values[0] == 1
-            if pressed == self._button:
-                return None  # the repeat that keeps a late reader in step
-            self._button = pressed
+            last = self._button_sent_ns
+            due = last is None or time_ns - last >= BUTTON_REPEAT_NS
+            if pressed == self._button and not due:
+                return None  # the device's 100 ms repeat: passed on once a second
+            self._button, self._button_sent_ns = pressed, time_ns
             return ButtonReading(time_ns, pressed)
         if frame.frame_type == "S":
             self._status(frame, report)

@@ -296,3 +296,16 @@ def test_the_emulated_orthosis_is_deterministic_for_a_seed() -> None:
     held = motor[90:120]  # 250 ms after the last command the firmware holds
     assert max(held) == min(held)
     assert motor[159] > motor[119] + 500  # the button retracts without any host
+
+
+def test_the_button_is_passed_on_at_each_change_and_once_a_second_as_it_stays() -> None:
+    # The device repeats K every 100 ms: pressed at 0.3 s, held to 2.5 s, then released.
+    frames = b"".join(
+        encode_frame("K", seq, seq * 100 * MS_US, (int(3 <= seq < 25),)) for seq in range(30)
+    )
+    buttons = [
+        (r.sensor_time_ns // 1_000_000, r.pressed)
+        for r in uplink_readings(frames)
+        if isinstance(r, ButtonReading)
+    ]
+    assert buttons == [(0, False), (300, True), (1_300, True), (2_300, True), (2_500, False)]
