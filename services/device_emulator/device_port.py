@@ -6,8 +6,8 @@ Like a USB serial device, it sends only while a host has the port open: frames s
 host are dropped (counted), so a host that opens the port later starts with the present, not
 with a backlog of seconds. The microcontroller never blocks on the host: frames wait in a
 transmit buffer of
-``TRANSMIT_BUFFER_BYTES``; a frame that does not fit (nobody reads the port) is dropped whole
-and counted, as a firmware's transmit ring overflows, so the line never carries half a frame.
+``TRANSMIT_BUFFER_BYTES``; when it overflows (nobody reads the port) the oldest frames are
+dropped whole and counted, so the line never carries half a frame.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import select
 import tty
 from pathlib import Path
 
-TRANSMIT_BUFFER_BYTES = 8_192  # ~0.3 s of every frame at 100 Hz
+TRANSMIT_BUFFER_BYTES = 2_048  # ~0.16 s of every frame at 100 Hz
 
 
 class DevicePort:
@@ -93,16 +93,21 @@ class DevicePort:
         return b"".join(chunks)
 
     def write(self, data: bytes) -> None:
-        """Queue ``data`` (whole frames) if a host listens and it fits, then send what the
-        line takes."""
+        """Queue ``data`` (whole frames) if a host listens, then send what the line takes.
+        A full buffer drops its *oldest* whole frames: what a host gets when it starts
+        reading is the latest, contiguous with what follows (a host that only writes, the
+        motor bridge, keeps the port open without reading it)."""
         if not self.host_connected:
             self._pending.clear()
             self.bytes_dropped += len(data)
             return
-        if len(self._pending) + len(data) > TRANSMIT_BUFFER_BYTES:
-            self.bytes_dropped += len(data)
-        else:
-            self._pending += data
+        self._pending += data
+        excess = len(self._pending) - TRANSMIT_BUFFER_BYTES
+        if excess > 0:
+            cut = self._pending.find(b"\n", excess - 1) + 1  # through the end of a frame
+            cut = len(self._pending) if cut == 0 else cut
+            del self._pending[:cut]
+            self.bytes_dropped += cut
         self.flush()
 
     def flush(self) -> None:

@@ -12,11 +12,17 @@ from __future__ import annotations
 import contextlib
 import os
 import stat
+import time
 from typing import Protocol
 
 import serial
 
 WRITE_TIMEOUT_S = 0.05  # a device that stops reading must not stall the bridge's loop
+# Opening a port that another process holds (the motor bridge writes without reading) can
+# find seconds of old frames queued in the kernel, more than a flush reaches. A reader that
+# wants the present reads them away until the line pauses, as a device does between ticks.
+BACKLOG_QUIET_S = 0.005
+BACKLOG_MAX_S = 2.0
 
 
 class PortGoneError(OSError):
@@ -50,8 +56,17 @@ class SerialPort:
         except (serial.SerialException, ValueError) as error:
             raise OSError(f"cannot open serial port {path}: {error}") from None
         if discard_pending_input:
-            with contextlib.suppress(serial.SerialException, OSError):
-                self._port.reset_input_buffer()
+            self._discard_backlog()
+
+    def _discard_backlog(self) -> None:
+        deadline = time.monotonic() + BACKLOG_MAX_S
+        try:
+            self._port.reset_input_buffer()
+            self._port.timeout = BACKLOG_QUIET_S
+            while time.monotonic() < deadline and self._port.read(max(self._port.in_waiting, 1)):
+                pass
+        except (serial.SerialException, OSError):
+            pass  # a port that is already gone: the first read says so
 
     def read_some(self, timeout_s: float) -> bytes | None:
         try:

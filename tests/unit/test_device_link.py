@@ -17,7 +17,7 @@ import pytest
 from orthosis.intents import MotorCommand
 from orthosis.sim.simulated_subject import SimulatedSubject
 from orthosis.wire.keys import Modality
-from orthosis_services.device_emulator.device_port import DevicePort
+from orthosis_services.device_emulator.device_port import TRANSMIT_BUFFER_BYTES, DevicePort
 from orthosis_services.device_emulator.emulated_device import EmulatedOrthosis
 from orthosis_services.device_emulator.firmware import Firmware, FirmwareStatus
 from orthosis_services.device_emulator.uplink import Uplink
@@ -309,3 +309,35 @@ def test_the_button_is_passed_on_at_each_change_and_once_a_second_as_it_stays() 
         if isinstance(r, ButtonReading)
     ]
     assert buttons == [(0, False), (300, True), (1_300, True), (2_300, True), (2_500, False)]
+
+
+def test_a_reader_opening_late_gets_the_present_not_the_backlog(device_side: DevicePort) -> None:
+    # The motor bridge holds the port open and never reads it: seconds of frames queue up
+    # (in the kernel and in the device's buffer) before the gateway opens the port.
+    writer = SerialPort(str(device_side.link), 115_200)
+    try:
+        backlog_ticks = 1_000  # 10 s of motor frames, far more than any buffer holds
+        for tick in range(backlog_ticks):
+            device_side.write(encode_frame("M", tick, tick * 10 * MS_US, (tick,)))
+        reader = SerialPort(str(device_side.link), 115_200, discard_pending_input=True)
+        try:
+            for tick in range(backlog_ticks, backlog_ticks + 20):
+                device_side.write(encode_frame("M", tick, tick * 10 * MS_US, (tick,)))
+                time.sleep(0.01)
+            received = b""
+            deadline = time.monotonic() + 2.0
+            while received.count(b"\n") < 10 and time.monotonic() < deadline:
+                received += reader.read_some(0.1) or b""
+        finally:
+            reader.close()
+    finally:
+        writer.close()
+    frames = [f for f in (parse_line(x) for x in received.split(b"\n")[1:-1]) if f is not None]
+    ticks = [frame.seq for frame in frames]
+    assert ticks, received[:200]
+    # What arrives is recent and contiguous: about the device's transmit buffer of the
+    # backlog (a margin for the frames in flight; no seconds-old ones), then the present,
+    # without a jump.
+    frame_bytes = len(encode_frame("M", backlog_ticks, backlog_ticks * 10 * MS_US, (999,)))
+    assert ticks[0] >= backlog_ticks - 2 * TRANSMIT_BUFFER_BYTES // frame_bytes, ticks[:5]
+    assert ticks == list(range(ticks[0], ticks[0] + len(ticks)))
