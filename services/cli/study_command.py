@@ -16,7 +16,16 @@ from orthosis.errors import OrthosisError
 from orthosis.studies.alignment_selection import select
 from orthosis.studies.experiment import ExperimentConfig
 from orthosis.studies.metrics import json_p_value
+from orthosis.studies.multimodal_protocols import (
+    CALIBRATION_SECONDS,
+    EMG_ONLY,
+    SUBJECTS,
+    WITH_MOTOR,
+    ViewEffect,
+    view_effects,
+)
 from orthosis.studies.real_data_study import (
+    ALWAYS_EXTEND,
     DATASETS,
     REFERENCES,
     StudyProtocol,
@@ -40,6 +49,10 @@ PROTOCOL_TITLES = {
     "lab-short": "Lab recordings, calibrated on jx_02_short (se-full skipped: no larger "
     "labelled portion outside the tests)",
     "lab-30s": "Lab recordings, calibrated on the first 30 s of jx_00 (se-full: its first 70 s)",
+    WITH_MOTOR: "Lab multimodal sessions (dm, av), EMG e1..e8 and motor position, calibrated "
+    f"on the first {CALIBRATION_SECONDS} s of {' / '.join(s.calibration for s in SUBJECTS)} "
+    f"(se-full: their first {' / '.join(f'{s.full_seconds} s' for s in SUBJECTS)})",
+    EMG_ONLY: "The same lab multimodal sessions and protocol, EMG e1..e8 only (motor dropped)",
     "myodisco": "MyoDisCo, calibrated on day 1 reps 0-2 (se-full: day 1 reps 0-9)",
     "cote-allard": "Côté-Allard, calibrated on cycle 0 of training0 (se-full: all of training0)",
 }
@@ -226,7 +239,40 @@ def markdown_report(result: StudyResult, command: str) -> str:
             sessions = list(dict.fromkeys(row.session for row in rows))
             lines += ["", "Per session, mean ± std over the subjects:", ""]
             lines += _grouped_table(rows, "session", sessions)
+    effects = view_effects(result.rows)
+    if effects:
+        lines += ["", "### What the motor view adds (lab multimodal sessions)", ""]
+        lines += _view_effect_table(effects)
     return "\n".join(lines)
+
+
+def _view_effect_table(effects: Sequence[ViewEffect]) -> list[str]:
+    """Per method (and ceiling) and test session: EMG + motor against EMG only."""
+    header = [
+        "subject",
+        "session",
+        "method",
+        "accuracy with / without motor",
+        "gain",
+        "recall open with / without",
+        "recall close with / without",
+        "oracle updates with / without",
+    ]
+    body = [
+        [
+            e.subject,
+            e.session,
+            e.method,
+            f"{e.accuracy[0]:.3f} / {e.accuracy[1]:.3f}",
+            f"{e.accuracy_gain:+.3f}",
+            f"{e.open_recall[0]:.2f} / {e.open_recall[1]:.2f}",
+            f"{e.close_recall[0]:.2f} / {e.close_recall[1]:.2f}",
+            f"{e.oracle_updates[0]:.1f} / {e.oracle_updates[1]:.1f}",
+        ]
+        for e in effects
+        if e.method != ALWAYS_EXTEND  # the same labels, so the same score, in both variants
+    ]
+    return _table(header, body)
 
 
 def _methods(rows: Sequence[StudyRow]) -> list[str]:

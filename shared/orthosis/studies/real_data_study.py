@@ -8,6 +8,9 @@ Protocols (sources in ``datasets.recording_source`` syntax, relative to the data
   ``jx_00``, ``jx_01``, ``jx_30``, ``jx_60``.
 - ``lab-30s``: partial ``jx_00#seconds=0-30``; se-full ``jx_00#seconds=0-70`` (its first
   half); tests ``jx_00#seconds=70-``, ``jx_01``, ``jx_30``, ``jx_60``.
+- ``lab-emg-motor`` and ``lab-emg-only``: the multimodal lab sessions of ``dm`` and ``av``
+  (EMG and motor position), with every feature and with e1..e8 only; the protocol is in
+  ``studies.multimodal_protocols``.
 - ``myodisco``: partial ``S<n>/day1#reps=0-2``; se-full ``S<n>/day1#reps=0-9``; tests
   ``S<n>/day1#reps=10-19``, ``S<n>/day2``, ``S<n>/positions/<1..4>``.
 - ``cote-allard``: partial ``<s>/training0#cycles=0``; se-full ``<s>/training0`` (cycles
@@ -38,6 +41,7 @@ from numpy.typing import NDArray
 
 from orthosis.algorithm.methods import OUR_METHODS, parse_method, train
 from orthosis.datasets.recording_source import load_source, tick_range
+from orthosis.datasets.roam_csv import emg_only
 from orthosis.errors import InvalidInputError
 from orthosis.intents import Intent, MotorCommand, motor_commands
 from orthosis.model.model_file import Method, Model
@@ -69,6 +73,7 @@ class StudyProtocol:
     calibration: str
     full: str | None
     tests: tuple[tuple[str, str], ...]  # (session label, source)
+    emg_only: bool = False  # drop every feature but e1..e8 (the multimodal lab files' motor)
 
 
 @dataclass(frozen=True)
@@ -98,6 +103,9 @@ class StudyResult:
 
 
 def lab_protocols(root: Path) -> list[StudyProtocol]:
+    # Imported here: multimodal_protocols builds its protocols from this module's types.
+    from orthosis.studies.multimodal_protocols import multimodal_protocols  # noqa: PLC0415
+
     folder = root / LAB_SESSION
     tests = tuple((name, str(folder / f"{name}.csv")) for name in ("jx_01", "jx_30", "jx_60"))
     jx_00 = str(folder / "jx_00.csv")
@@ -112,6 +120,7 @@ def lab_protocols(root: Path) -> list[StudyProtocol]:
             f"{jx_00}#seconds=0-70",
             (("jx_00 from 70 s", f"{jx_00}#seconds=70-"), *tests),
         ),
+        *multimodal_protocols(root),
     ]
 
 
@@ -218,10 +227,16 @@ def _row(
     )
 
 
+def protocol_source(protocol: StudyProtocol, source: str) -> Recording:
+    """One of the protocol's sources, loaded with the features the protocol keeps."""
+    recording = load_source(source)
+    return emg_only(recording) if protocol.emg_only else recording
+
+
 def run_protocol(protocol: StudyProtocol, seeds: Sequence[int]) -> list[StudyRow]:
     """Every method, both ceilings and the always-extend baseline on every test session."""
-    calibration = load_source(protocol.calibration)
-    full = load_source(protocol.full) if protocol.full is not None else None
+    calibration = protocol_source(protocol, protocol.calibration)
+    full = protocol_source(protocol, protocol.full) if protocol.full is not None else None
     models: dict[str, list[Model]] = {}
     if full is not None:
         models["se-full"] = [train("se-full", full)]
@@ -230,7 +245,7 @@ def run_protocol(protocol: StudyProtocol, seeds: Sequence[int]) -> list[StudyRow
         models[method] = [train(method, calibration, seed=seed) for seed in seeds]
     rows: list[StudyRow] = []
     for session, source in protocol.tests:
-        test = load_source(source)
+        test = protocol_source(protocol, source)
         for name, per_seed in models.items():
             scores = [_score(model, test) for model in per_seed]
             rows.append(_row(protocol, session, name, scores, test.n_ticks))
