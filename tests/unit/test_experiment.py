@@ -14,10 +14,21 @@ import numpy as np
 import pytest
 from matplotlib import image
 
+from orthosis.algorithm.algorithm_config import Thresholds
+from orthosis.algorithm.methods import train
+from orthosis.algorithm.threshold_suggestion import suggest_thresholds
 from orthosis.model.model_file import Method
-from orthosis.studies.experiment import ExperimentConfig, ExperimentRow, run_experiment, seed_means
+from orthosis.recording import Recording
+from orthosis.studies.evaluation import run_model
+from orthosis.studies.experiment import (
+    ExperimentConfig,
+    ExperimentRow,
+    run_experiment,
+    seed_means,
+    simulate_subject,
+)
 from orthosis.studies.experiment_report import markdown_table, rows_of_seed, table_ii
-from orthosis.studies.metrics import rank_sum_greater
+from orthosis.studies.metrics import motor_command_accuracy, rank_sum_greater
 from orthosis_services.cli import experiment_command
 
 SMALL = ["--subjects", "2", "--seeds", "0", "1", "--test-recordings", "1"]
@@ -37,18 +48,21 @@ def test_a_small_experiment_writes_table_ii_as_markdown_and_json_and_fig_3(
     markdown = (output / "table2.md").read_text()
     assert markdown == capsys.readouterr().out
     for title in ("ensemble seed 0", "ensemble seed 1", "mean over ensemble seeds 0, 1"):
-        assert f"#### Table II, {title}" in markdown
+        assert f"#### Table II, {title}\n" in markdown
+        assert f"#### Table II, {title}, suggested thresholds\n" in markdown
     header = "| Controls | S1 | S2 | Average | p-value w/ DSSM-partial |"
-    assert markdown.count(header) == 3
+    assert markdown.count(header) == 6  # three tables per threshold rule
     for name in ("SE-full", "SE-partial", "SM-partial", "DSSM-partial"):
-        assert markdown.count(f"| {name} | ") == 3 + (name.startswith(("SM", "DSSM")))
+        assert markdown.count(f"| {name} | ") == 6 + 2 * (name.startswith(("SM", "DSSM")))
     assert "| DSSM-partial |" in markdown
     assert "--subjects 2 --seeds 0 1" in markdown
 
     document = json.loads((output / "table2.json").read_text())
     assert document["config"]["subjects"] == 2
     rows = document["rows"]
-    assert len(rows) == 2 * 1 * (2 + 3 * 2)  # subjects × tests × (se + seeded × seeds)
+    # subjects × tests × (se + seeded × seeds) × threshold rules
+    assert len(rows) == 2 * 1 * (2 + 3 * 2) * 2
+    assert {row["threshold_rule"] for row in rows} == {"0.5", "suggested"}
     assert {row["method"] for row in rows} == {
         "se-full",
         "se-partial",
@@ -58,7 +72,9 @@ def test_a_small_experiment_writes_table_ii_as_markdown_and_json_and_fig_3(
     }
     assert "| Aligned-DSSM (ours) |" in markdown
     assert all(0.0 <= row["accuracy"] <= 1.0 for row in rows)
-    assert [t["title"] for t in document["tables"]][-1] == "mean over ensemble seeds 0, 1"
+    titles = [(t["title"], t["threshold_rule"]) for t in document["tables"]]
+    assert titles[2] == ("mean over ensemble seeds 0, 1", "0.5")
+    assert titles[-1] == ("mean over ensemble seeds 0, 1, suggested thresholds", "suggested")
     assert document["tables"][0]["pooled"]["dssm-partial"]["p_value_vs_dssm_partial"] is None
     assert document["figure"]["subject"] == "S2"  # the last subject, as the paper's S5
 
@@ -88,8 +104,31 @@ def test_the_experiment_is_deterministic_and_its_rows_complete() -> None:
     ]  # fmt: skip
     assert trace.confidences.shape == (3, trace.times_s.shape[0])
     assert trace.accuracies["dssm-partial"] == next(
-        r.accuracy for r in first.rows if r.method == "dssm-partial" and r.test == 1
+        r.accuracy
+        for r in first.rows
+        if r.method == "dssm-partial" and r.test == 1 and r.threshold_rule == "0.5"
     )
+    for rule in ("0.5", "suggested"):
+        assert len([r for r in first.rows if r.threshold_rule == rule]) == 2 * 5
+
+
+def test_suggested_rows_run_at_the_thresholds_suggested_from_the_training_recording() -> None:
+    config = ExperimentConfig(subjects=1, seeds=(3,), test_recordings=1)
+    rows = run_experiment(config).rows
+    data = simulate_subject(config, 0)
+    test = data.tests[0][0]
+    assert test.labels is not None
+    cases: tuple[tuple[Method, Recording, int], ...] = (
+        ("se-full", data.full, 0),
+        ("dssm-partial", data.calibration, 3),
+    )
+    for method, source, seed in cases:
+        model = train(method, source, seed=seed)
+        suggested = suggest_thresholds(method, source, seed=seed).thresholds
+        for rule, thresholds in (("0.5", Thresholds()), ("suggested", suggested)):
+            result = run_model(model, test, thresholds)
+            row = next(r for r in rows if r.method == method and r.threshold_rule == rule)
+            assert row.accuracy == motor_command_accuracy(result.commands, test.labels)
 
 
 def made_up_rows() -> list[ExperimentRow]:

@@ -39,6 +39,10 @@ from orthosis.recording import Recording
 from orthosis.studies.evaluation import run_model
 
 RULE: Literal["blocked-cv-shared-open-close"] = "blocked-cv-shared-open-close"
+# How a study sets a method's thresholds: the default, or this module's suggestion from the
+# method's own calibration recording.
+ThresholdRule = Literal["0.5", "suggested"]
+THRESHOLD_RULES: tuple[ThresholdRule, ...] = ("0.5", "suggested")
 DEFAULT_THRESHOLD = 0.5
 # Below 1/3 every argmax is accepted (three probabilities summing to one), so 0.30 already
 # is "switch at once"; 0.70 demands a clear majority.

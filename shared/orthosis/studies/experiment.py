@@ -7,7 +7,9 @@ recording 1 the
 complete protocol (trains se-full), recordings 2–4 complete test recordings. The ensemble
 methods are trained once per ensemble seed; the se methods have no randomness and are
 trained once. Every model runs over each test recording in the batch engine, from the
-initial stream state, and is scored by motor-command accuracy.
+initial stream state, and is scored by motor-command accuracy — at both threshold rules:
+0.5, and the thresholds suggested from the model's own training recording
+(``algorithm.threshold_suggestion``).
 """
 
 from __future__ import annotations
@@ -20,8 +22,10 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
+from orthosis.algorithm.algorithm_config import Thresholds
 from orthosis.algorithm.batch import StreamResult
 from orthosis.algorithm.methods import PAPER_METHODS, train
+from orthosis.algorithm.threshold_suggestion import ThresholdRule, suggest_thresholds
 from orthosis.errors import InvalidInputError
 from orthosis.features.feature_stage import EmgKind
 from orthosis.intents import motor_commands
@@ -59,7 +63,8 @@ class ExperimentConfig(BaseModel):
 
 @dataclass(frozen=True)
 class ExperimentRow:
-    """One method (and ensemble seed; None for the se methods) on one test recording."""
+    """One method (and ensemble seed; None for the se methods) on one test recording, at
+    one threshold rule."""
 
     subject: str
     subject_seed: int
@@ -69,6 +74,7 @@ class ExperimentRow:
     accuracy: float
     oracle_updates: int
     ticks: int
+    threshold_rule: ThresholdRule = "0.5"
 
 
 @dataclass(frozen=True)
@@ -122,13 +128,24 @@ def simulate_subject(config: ExperimentConfig, index: int) -> _SubjectData:
     return _SubjectData(record(CALIBRATION_RECORDING)[0], record(FULL_RECORDING)[0], tests)
 
 
-def _models(config: ExperimentConfig, data: _SubjectData) -> list[tuple[Method, int | None, Model]]:
-    models: list[tuple[Method, int | None, Model]] = [
-        ("se-full", None, train("se-full", data.full)),
-        ("se-partial", None, train("se-partial", data.calibration)),
-    ]
+@dataclass(frozen=True)
+class _Trained:
+    method: Method
+    seed: int | None
+    model: Model
+    suggested: Thresholds  # from the recording the model was trained on
+
+
+def _models(config: ExperimentConfig, data: _SubjectData) -> list[_Trained]:
+    def trained(method: Method, seed: int | None, source: Recording) -> _Trained:
+        fixed = 0 if seed is None else seed  # the se methods ignore it
+        model = train(method, source, seed=fixed)
+        suggestion = suggest_thresholds(method, source, seed=fixed)
+        return _Trained(method, seed, model, suggestion.thresholds)
+
+    models = [trained("se-full", None, data.full), trained("se-partial", None, data.calibration)]
     for method in SEEDED_METHODS:
-        models += [(method, s, train(method, data.calibration, seed=s)) for s in config.seeds]
+        models += [trained(method, s, data.calibration) for s in config.seeds]
     return models
 
 
@@ -170,23 +187,30 @@ def run_experiment(
             labels = test.labels
             if labels is None:  # simulated recordings are always labelled
                 raise ValueError(f"test recording {test.name!r} has no labels")
-            for method, seed, model in models:
-                result = run_model(model, test)
-                accuracy = motor_command_accuracy(result.commands, labels)
-                rows.append(
-                    ExperimentRow(
-                        subject=name,
-                        subject_seed=config.subject_seed(index),
-                        test=number,
-                        method=method,
-                        seed=seed,
-                        accuracy=accuracy,
-                        oracle_updates=result.oracle_updates,
-                        ticks=test.n_ticks,
-                    )
+            for trained in models:
+                method, seed = trained.method, trained.seed
+                rules: tuple[tuple[ThresholdRule, Thresholds | None], ...] = (
+                    ("0.5", None),  # the model's own thresholds: the default 0.5
+                    ("suggested", trained.suggested),
                 )
-                if shown and seed in (None, config.seeds[0]):
-                    traces[method] = (model, result, accuracy)
+                for rule, thresholds in rules:
+                    result = run_model(trained.model, test, thresholds)
+                    accuracy = motor_command_accuracy(result.commands, labels)
+                    rows.append(
+                        ExperimentRow(
+                            subject=name,
+                            subject_seed=config.subject_seed(index),
+                            test=number,
+                            method=method,
+                            seed=seed,
+                            accuracy=accuracy,
+                            oracle_updates=result.oracle_updates,
+                            ticks=test.n_ticks,
+                            threshold_rule=rule,
+                        )
+                    )
+                    if shown and rule == "0.5" and seed in (None, config.seeds[0]):
+                        traces[method] = (trained.model, result, accuracy)
             if shown:
                 figure = _figure_trace(name, number, config.seeds[0], test, protocol, traces)
     return ExperimentResult(config, tuple(rows), figure, time.perf_counter() - started)
@@ -223,11 +247,12 @@ def _figure_trace(
 
 
 def seed_means(rows: Sequence[ExperimentRow]) -> list[ExperimentRow]:
-    """One row per (subject, test, method): the seeded methods averaged over their seeds
-    (seed None, oracle updates rounded), the se methods as they are."""
-    groups: dict[tuple[str, int, Method], list[ExperimentRow]] = {}
+    """One row per (subject, test, method, threshold rule): the seeded methods averaged over
+    their seeds (seed None, oracle updates rounded), the se methods as they are."""
+    groups: dict[tuple[str, int, Method, ThresholdRule], list[ExperimentRow]] = {}
     for row in rows:
-        groups.setdefault((row.subject, row.test, row.method), []).append(row)
+        key = (row.subject, row.test, row.method, row.threshold_rule)
+        groups.setdefault(key, []).append(row)
     merged = []
     for chosen in groups.values():
         first = chosen[0]
@@ -241,6 +266,7 @@ def seed_means(rows: Sequence[ExperimentRow]) -> list[ExperimentRow]:
                 accuracy=float(np.mean([r.accuracy for r in chosen])),
                 oracle_updates=round(float(np.mean([r.oracle_updates for r in chosen]))),
                 ticks=first.ticks,
+                threshold_rule=first.threshold_rule,
             )
         )
     return merged

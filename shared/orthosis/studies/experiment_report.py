@@ -1,8 +1,8 @@
 """Table II of the paper from the synthetic experiment (``orthosis.studies.experiment``): per method
 and subject the mean ± sample std of motor-command accuracy over the test recordings, the
 average over all of them, and the one-sided Wilcoxon rank-sum p-value of "DSSM-partial is
-better" against each method on the pooled results; per ensemble seed and over seeds, as
-Markdown and as a JSON document."""
+better" against each method on the pooled results; per ensemble seed and over seeds, at
+both threshold rules (0.5 and suggested), as Markdown and as a JSON document."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from orthosis.algorithm.methods import METHODS
+from orthosis.algorithm.threshold_suggestion import THRESHOLD_RULES, ThresholdRule
 from orthosis.model.model_file import Method
 from orthosis.studies.evaluation import REFERENCE_METHOD, EvaluationRow, MethodSummary, summarise
 from orthosis.studies.experiment import SEEDED_METHODS, ExperimentResult, ExperimentRow, seed_means
@@ -39,6 +40,7 @@ class TableII:
     cells: dict[tuple[Method, str], MethodSummary]
     pooled: dict[Method, MethodSummary]
     dssm_updates_per_recording: float
+    threshold_rule: ThresholdRule = "0.5"
 
 
 def _evaluation_rows(rows: Sequence[ExperimentRow]) -> list[EvaluationRow]:
@@ -48,8 +50,11 @@ def _evaluation_rows(rows: Sequence[ExperimentRow]) -> list[EvaluationRow]:
     ]
 
 
-def table_ii(rows: Sequence[ExperimentRow], title: str) -> TableII:
-    """The table over ``rows``, which hold one result per (subject, test, method)."""
+def table_ii(
+    rows: Sequence[ExperimentRow], title: str, threshold_rule: ThresholdRule = "0.5"
+) -> TableII:
+    """The table over ``rows``, which hold one result per (subject, test, method), all at
+    ``threshold_rule``."""
     subjects = tuple(dict.fromkeys(r.subject for r in rows))
     present = {r.method for r in rows}
     methods = tuple(m for m in METHODS if m in present)
@@ -59,9 +64,8 @@ def table_ii(rows: Sequence[ExperimentRow], title: str) -> TableII:
             cells[(summary.method, subject)] = summary
     pooled = {s.method: s for s in summarise(_evaluation_rows(rows))}
     updates = [r.oracle_updates for r in rows if r.method == REFERENCE_METHOD]
-    return TableII(
-        title, subjects, methods, cells, pooled, float(np.mean(updates)) if updates else 0.0
-    )
+    mean_updates = float(np.mean(updates)) if updates else 0.0
+    return TableII(title, subjects, methods, cells, pooled, mean_updates, threshold_rule)
 
 
 def rows_of_seed(rows: Sequence[ExperimentRow], seed: int) -> list[ExperimentRow]:
@@ -69,13 +73,23 @@ def rows_of_seed(rows: Sequence[ExperimentRow], seed: int) -> list[ExperimentRow
     return [r for r in rows if r.seed is None or r.seed == seed]
 
 
+def rows_of_rule(rows: Sequence[ExperimentRow], rule: ThresholdRule) -> list[ExperimentRow]:
+    return [r for r in rows if r.threshold_rule == rule]
+
+
 def tables(result: ExperimentResult) -> list[TableII]:
-    """One table per ensemble seed, then one over seeds (seed means per test recording)."""
+    """Per threshold rule (0.5 first): one table per ensemble seed, then one over seeds (seed
+    means per test recording). The 0.5 tables keep their titles; the others name the rule."""
     seeds = result.config.seeds
-    out = [table_ii(rows_of_seed(result.rows, s), f"ensemble seed {s}") for s in seeds]
-    if len(seeds) > 1:
-        seeds_text = ", ".join(map(str, seeds))
-        out.append(table_ii(seed_means(result.rows), f"mean over ensemble seeds {seeds_text}"))
+    out = []
+    for rule in THRESHOLD_RULES:
+        rows = rows_of_rule(result.rows, rule)
+        suffix = "" if rule == "0.5" else ", suggested thresholds"
+        out += [table_ii(rows_of_seed(rows, s), f"ensemble seed {s}{suffix}", rule) for s in seeds]
+        if len(seeds) > 1:
+            seeds_text = ", ".join(map(str, seeds))
+            title = f"mean over ensemble seeds {seeds_text}{suffix}"
+            out.append(table_ii(seed_means(rows), title, rule))
     return out
 
 
@@ -121,14 +135,15 @@ def markdown_table(table: TableII) -> list[str]:
     return lines
 
 
-def spread_table(result: ExperimentResult) -> list[str]:
+def spread_table(result: ExperimentResult, rule: ThresholdRule = "0.5") -> list[str]:
     """The seeded methods' average accuracy per ensemble seed, with the range over seeds."""
     seeds = result.config.seeds
+    rows = rows_of_rule(result.rows, rule)
     header = ["method", *(f"seed {s}" for s in seeds), "mean over seeds", "range"]
     lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(["---"] * len(header)) + " |"]
     for method in SEEDED_METHODS:
         per_seed = [
-            float(np.mean([r.accuracy for r in result.rows if r.method == method and r.seed == s]))
+            float(np.mean([r.accuracy for r in rows if r.method == method and r.seed == s]))
             for s in seeds
         ]
         lines.append(
@@ -152,6 +167,9 @@ def markdown_report(result: ExperimentResult, command: str, figure_path: str | N
         "Motor-command accuracy in %, mean ± sample std over the test recordings; p: "
         "one-sided Wilcoxon rank-sum test of DSSM-partial > the method on all subjects' "
         "test recordings pooled.",
+        "Suggested thresholds: each model's L^O = L^C chosen by blocked cross-validation on "
+        "its own training recording (orthosis.algorithm.threshold_suggestion), L^R 0.5; the "
+        "tables without that note use 0.5 for every threshold.",
     ]
     for table in tables(result):
         lines += ["", f"#### Table II, {table.title}", "", *markdown_table(table)]
@@ -163,6 +181,8 @@ def markdown_report(result: ExperimentResult, command: str, figure_path: str | N
     if len(config.seeds) > 1:
         lines += ["", "#### Spread over ensemble seeds (average over all test recordings)", ""]
         lines += spread_table(result)
+        lines += ["", "With suggested thresholds:", ""]
+        lines += spread_table(result, "suggested")
     if figure_path is not None and result.figure is not None:
         shown = result.figure
         lines += [
@@ -193,6 +213,7 @@ def json_document(result: ExperimentResult, command: str) -> dict[str, object]:
         "tables": [
             {
                 "title": table.title,
+                "threshold_rule": table.threshold_rule,
                 "subjects": {
                     subject: {
                         method: _summary_json(table.cells[(method, subject)])
