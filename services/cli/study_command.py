@@ -1,5 +1,6 @@
 """``orthosis study real``: the real-data study (``orthosis.studies.real_data_study``) as Markdown
-tables on stdout, optionally also written as a Markdown report and a JSON document."""
+tables on stdout, optionally also written as a Markdown report and a JSON document. The
+methods are reported at both threshold rules: 0.5 first, then the suggested thresholds."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from orthosis.algorithm.methods import method_origin
+from orthosis.algorithm.threshold_suggestion import ThresholdRule
 from orthosis.errors import OrthosisError
 from orthosis.studies.alignment_selection import select
 from orthosis.studies.experiment import ExperimentConfig
@@ -23,6 +25,7 @@ from orthosis.studies.real_data_study import (
     StudyResult,
     StudyRow,
     Summary,
+    rows_of_rule,
     run_study,
     summarise_rows,
 )
@@ -214,8 +217,14 @@ def markdown_report(result: StudyResult, command: str) -> str:
         "recording and scored on its second half.",
     ]
     lines += [f"Skipped: {message}." for message in result.skipped]
+    lines += [
+        'Every threshold is 0.5 unless a table says "suggested thresholds": there each method '
+        "runs at the L^O = L^C that blocked cross-validation on its own training recording "
+        "chose (orthosis.algorithm.threshold_suggestion; L^R 0.5); the references stay at 0.5.",
+    ]
     for protocol in dict.fromkeys(row.protocol for row in result.rows):
-        rows = [row for row in result.rows if row.protocol == protocol]
+        every = [row for row in result.rows if row.protocol == protocol]
+        rows = rows_of_rule(every, "0.5")
         lines += ["", f"### {PROTOCOL_TITLES.get(protocol, protocol)}", ""]
         lines += ["Per test session:", "", *_session_table(rows)]
         lines += ["", "Over all of them:", "", *_summary_table(summarise_rows(rows))]
@@ -226,7 +235,25 @@ def markdown_report(result: StudyResult, command: str) -> str:
             sessions = list(dict.fromkeys(row.session for row in rows))
             lines += ["", "Per session, mean ± std over the subjects:", ""]
             lines += _grouped_table(rows, "session", sessions)
+        suggested = rows_of_rule(every, "suggested")
+        lines += ["", "With suggested thresholds, per test session:", ""]
+        lines += _session_table(suggested)
+        lines += ["", "With suggested thresholds, over all of them:", ""]
+        lines += _summary_table(summarise_rows(suggested))
+        lines += ["", "Suggested L^O = L^C per subject (one per seed):", ""]
+        lines += _thresholds_table(suggested)
     return "\n".join(lines)
+
+
+def _thresholds_table(rows: Sequence[StudyRow]) -> list[str]:
+    """The suggested L^O (= L^C) of each method and subject, seeds separated by " / "."""
+    methods = [m for m in _methods(rows) if m not in REFERENCES]
+    body = []
+    for subject in dict.fromkeys(row.subject for row in rows):
+        first = {r.method: r for r in rows if r.subject == subject and r.method in methods}
+        cells = [" / ".join(f"{t[1]:.2f}" for t in first[m].seed_thresholds) for m in methods]
+        body.append([subject, *cells])
+    return _table(["subject", *methods], body)
 
 
 def _methods(rows: Sequence[StudyRow]) -> list[str]:
@@ -312,12 +339,12 @@ def _grouped_table(rows: Sequence[StudyRow], field: str, groups: Sequence[str]) 
 
 
 def json_document(result: StudyResult) -> dict[str, object]:
+    """Every row (each with its ``threshold_rule``); ``summary`` at 0.5 as before and
+    ``summary_suggested`` at the suggested thresholds (the references at 0.5 in both)."""
     protocols = list(dict.fromkeys(row.protocol for row in result.rows))
-    return {
-        "seeds": list(result.seeds),
-        "skipped": list(result.skipped),
-        "results": [dataclasses.asdict(row) for row in result.rows],
-        "summary": {
+
+    def summaries(rule: ThresholdRule) -> dict[str, list[dict[str, object]]]:
+        return {
             protocol: [
                 {
                     **dataclasses.asdict(s),
@@ -326,10 +353,19 @@ def json_document(result: StudyResult) -> dict[str, object]:
                     "p_value_over_reference": json_p_value(s.p_value_over_reference),
                     "p_paired_over_reference": json_p_value(s.p_paired_over_reference),
                 }
-                for s in summarise_rows([row for row in result.rows if row.protocol == protocol])
+                for s in summarise_rows(
+                    rows_of_rule([row for row in result.rows if row.protocol == protocol], rule)
+                )
             ]
             for protocol in protocols
-        },
+        }
+
+    return {
+        "seeds": list(result.seeds),
+        "skipped": list(result.skipped),
+        "results": [dataclasses.asdict(row) for row in result.rows],
+        "summary": summaries("0.5"),
+        "summary_suggested": summaries("suggested"),
     }
 
 

@@ -14,16 +14,27 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orthosis.algorithm.methods import parse_method
-from orthosis.datasets.recording_source import parse_index_ranges, parse_source
+from orthosis.algorithm.methods import parse_method, train
+from orthosis.algorithm.threshold_suggestion import suggest_thresholds
+from orthosis.datasets.recording_source import load_source, parse_index_ranges, parse_source
 from orthosis.errors import InvalidInputError
-from orthosis.studies.evaluation import EvaluationRow, evaluate, load_recording, summarise
-from orthosis.studies.metrics import rank_sum_greater
+from orthosis.model.model_file import Method
+from orthosis.recording import Recording
+from orthosis.studies.evaluation import (
+    EvaluationRow,
+    evaluate,
+    load_recording,
+    run_model,
+    summarise,
+)
+from orthosis.studies.metrics import motor_command_accuracy, rank_sum_greater
 from orthosis.studies.real_data_study import (
     ALWAYS_EXTEND,
     CEILING_ENSEMBLE,
     CEILING_LDA,
+    REFERENCES,
     protocols,
+    rows_of_rule,
     run_study,
     summarise_rows,
 )
@@ -188,20 +199,66 @@ def test_study_on_synthetic_folders(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert summary["dssm-partial"]["origin"] == "paper"
     assert summary[ALWAYS_EXTEND]["p_value_vs_reference"] < 0.05
     assert "| A | Test0 |" in out.out
+    # Every method at both threshold rules, the references at 0.5 only.
+    rules: dict[str, list[str]] = {}
+    for row in rows:
+        rules.setdefault(row["method"], []).append(row["threshold_rule"])
+    for method, seen in rules.items():
+        expected = ["0.5"] * 4 if method in REFERENCES else ["0.5", "suggested"] * 4
+        assert sorted(seen) == sorted(expected), method
+    suggested = {s["method"]: s for s in document["summary_suggested"]["cote-allard"]}
+    assert set(suggested) == set(summary)
+    assert suggested[ALWAYS_EXTEND] == summary[ALWAYS_EXTEND]  # the same 0.5 rows
+    assert suggested["dssm-partial"]["p_value_vs_reference"] is None
+    assert "With suggested thresholds, over all of them:" in out.out
+    assert out.out.count("| method | mean ± std |") == 2
+
+
+def test_suggested_rows_run_at_each_methods_own_calibration_suggestion(tmp_path: Path) -> None:
+    root = synthetic_myoarmband(tmp_path, ("A",))
+    result = run_study(root, [0, 4], datasets=["myoarmband"])
+    (protocol,), _ = protocols(root, ["myoarmband"])
+    assert protocol.full is not None
+    calibration, full = load_source(protocol.calibration), load_source(protocol.full)
+    test = load_source(protocol.tests[0][1])
+    assert test.labels is not None
+    cases: tuple[tuple[Method, Recording, tuple[int, ...]], ...] = (
+        ("se-full", full, (0,)),
+        ("dssm-partial", calibration, (0, 4)),
+    )
+    for method, source, seeds in cases:
+        row = next(
+            r
+            for r in result.rows
+            if (r.method, r.session, r.threshold_rule) == (method, "Test0", "suggested")
+        )
+        accuracies = []
+        for seed in seeds:
+            thresholds = suggest_thresholds(method, source, seed=seed).thresholds
+            assert thresholds.as_tuple() == row.seed_thresholds[seeds.index(seed)]
+            model = train(method, source, seed=seed)
+            commands = run_model(model, test, thresholds).commands
+            accuracies.append(motor_command_accuracy(commands, test.labels))
+        assert row.seed_accuracies == tuple(accuracies)
+    at_default = [r for r in result.rows if r.threshold_rule == "0.5"]
+    assert all(t == (0.5, 0.5, 0.5) for r in at_default for t in r.seed_thresholds)
+    with pytest.raises(InvalidInputError, match="one threshold rule at a time"):
+        summarise_rows(result.rows)
 
 
 def test_summaries_use_the_evaluation_statistics(tmp_path: Path) -> None:
     root = synthetic_myoarmband(tmp_path, ("A",))
     result = run_study(root, [0], datasets=["myoarmband"])
-    summaries = {s.method: s for s in summarise_rows(result.rows)}
-    methods = [r for r in result.rows if r.method in ("se-partial", "dssm-partial")]
+    at_default = rows_of_rule(result.rows, "0.5")
+    summaries = {s.method: s for s in summarise_rows(at_default)}
+    methods = [r for r in at_default if r.method in ("se-partial", "dssm-partial")]
     expected = summarise(
         [EvaluationRow(parse_method(r.method), r.session, r.accuracy, 0, r.ticks) for r in methods]
     )
     assert summaries["se-partial"].mean == expected[0].mean
     assert summaries["se-partial"].p_value_vs_reference == expected[0].p_value_vs_reference
-    ceiling = [r.accuracy for r in result.rows if r.method == CEILING_LDA]
-    dssm = [r.accuracy for r in result.rows if r.method == "dssm-partial"]
+    ceiling = [r.accuracy for r in at_default if r.method == CEILING_LDA]
+    dssm = [r.accuracy for r in at_default if r.method == "dssm-partial"]
     assert summaries[CEILING_LDA].mean == pytest.approx(float(np.mean(ceiling)))
     # assert_equal treats NaN (no difference to test) as equal to NaN.
     np.testing.assert_equal(

@@ -24,6 +24,12 @@ scored on its second half; ``ceiling-sm``, the same with the sm-partial ensemble
 scored on the second half alone so that they can be compared with the ceilings on the same
 ticks. sm-/dssm-partial (and ceiling-sm) run once per seed and are averaged over the seeds;
 the se methods have no randomness and run once.
+
+Every method is scored at two threshold rules (``StudyRow.threshold_rule``): "0.5", every
+threshold at the default, and "suggested", the thresholds that
+``algorithm.threshold_suggestion`` finds for that method and seed on the method's own
+training recording (the calibration; se-full's larger portion for se-full) — no test is
+looked at. The references stay at 0.5: they are yardsticks, not contenders.
 """
 
 from __future__ import annotations
@@ -36,7 +42,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from orthosis.algorithm.algorithm_config import Thresholds
 from orthosis.algorithm.methods import OUR_METHODS, parse_method, train
+from orthosis.algorithm.threshold_suggestion import ThresholdRule, suggest_thresholds
 from orthosis.datasets.recording_source import load_source, tick_range
 from orthosis.errors import InvalidInputError
 from orthosis.intents import Intent, MotorCommand, motor_commands
@@ -75,7 +83,8 @@ class StudyProtocol:
 class StudyRow:
     """One method (or reference) on one test session, means over seeds: motor-command
     accuracy on the whole test and on its second half (where the ceilings are scored), the
-    share of ticks of each true intent predicted as that intent (3,), oracle updates."""
+    share of ticks of each true intent predicted as that intent (3,), oracle updates; the
+    threshold rule and, per seed, the thresholds (L^R, L^O, L^C) it ran at."""
 
     protocol: str
     subject: str
@@ -88,6 +97,8 @@ class StudyRow:
     oracle_updates: float
     ticks: int
     realignments: float = 0.0  # aligned-dssm's re-alignments per run (0 for the others)
+    threshold_rule: ThresholdRule = "0.5"
+    seed_thresholds: tuple[tuple[float, float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -169,10 +180,10 @@ class _Score:
     realignments: int = 0
 
 
-def _score(model: Model, test: Recording) -> _Score:
+def _score(model: Model, test: Recording, thresholds: Thresholds | None = None) -> _Score:
     if test.labels is None:
         raise InvalidInputError(f"test recording {test.name!r} has no labels")
-    result, realignments = run_model_aligned(model, test)
+    result, realignments = run_model_aligned(model, test, thresholds)
     truth = motor_commands(test.labels)
     middle = test.n_ticks // 2
     recall = [
@@ -198,9 +209,16 @@ def halves(test: Recording) -> tuple[Recording, Recording]:
 
 
 def _row(
-    protocol: StudyProtocol, session: str, method: str, scores: Sequence[_Score], ticks: int
+    protocol: StudyProtocol,
+    session: str,
+    method: str,
+    scores: Sequence[_Score],
+    ticks: int,
+    rule: ThresholdRule = "0.5",
+    thresholds: Sequence[Thresholds] = (),
 ) -> StudyRow:
-    """Average the scores of one method's seeds (one score if it has no randomness)."""
+    """Average the scores of one method's seeds (one score if it has no randomness), run at
+    ``thresholds`` (one per seed; none given: the default 0.5) by threshold ``rule``."""
     accuracies = tuple(s.accuracy for s in scores)
     recall = np.mean([s.intent_recall for s in scores], axis=0)
     return StudyRow(
@@ -215,6 +233,8 @@ def _row(
         oracle_updates=float(np.mean([s.oracle_updates for s in scores])),
         ticks=ticks,
         realignments=float(np.mean([s.realignments for s in scores])),
+        threshold_rule=rule,
+        seed_thresholds=tuple(t.as_tuple() for t in thresholds or [Thresholds()] * len(scores)),
     )
 
 
@@ -228,12 +248,29 @@ def run_protocol(protocol: StudyProtocol, seeds: Sequence[int]) -> list[StudyRow
     models["se-partial"] = [train("se-partial", calibration)]
     for method in SEEDED_METHODS:
         models[method] = [train(method, calibration, seed=seed) for seed in seeds]
+    suggested = {
+        name: [
+            suggest_thresholds(
+                parse_method(name),
+                full if name == "se-full" and full is not None else calibration,
+                seed=seed,
+            ).thresholds
+            for seed in (seeds if name in SEEDED_METHODS else (0,))  # se: train's seed 0
+        ]
+        for name in models
+    }
     rows: list[StudyRow] = []
     for session, source in protocol.tests:
         test = load_source(source)
         for name, per_seed in models.items():
             scores = [_score(model, test) for model in per_seed]
             rows.append(_row(protocol, session, name, scores, test.n_ticks))
+        for name, per_seed in models.items():
+            thresholds = suggested[name]
+            scores = [_score(m, test, t) for m, t in zip(per_seed, thresholds, strict=True)]
+            rows.append(
+                _row(protocol, session, name, scores, test.n_ticks, "suggested", thresholds)
+            )
         first, second = halves(test)
         ceilings: tuple[tuple[str, Method, Sequence[int]], ...] = (
             (CEILING_LDA, "se-partial", seeds[:1]),  # no randomness: one run
@@ -254,6 +291,11 @@ def run_protocol(protocol: StudyProtocol, seeds: Sequence[int]) -> list[StudyRow
                 _row(protocol, session, ALWAYS_EXTEND, [_always_extend(labels)], test.n_ticks)
             )
     return rows
+
+
+def rows_of_rule(rows: Sequence[StudyRow], rule: ThresholdRule) -> list[StudyRow]:
+    """The methods' rows at threshold ``rule`` and the references (always at 0.5)."""
+    return [r for r in rows if r.threshold_rule == rule or r.method in REFERENCES]
 
 
 def _always_extend(labels: NDArray[np.int8]) -> _Score:
@@ -304,9 +346,15 @@ class Summary:
 
 def summarise_rows(rows: Sequence[StudyRow]) -> list[Summary]:
     """Per method over ``rows`` (seed means) with ``evaluation.summarise``; the references
-    (ceilings, always-extend) get the same statistics and the same rank-sum test by hand."""
+    (ceilings, always-extend) get the same statistics and the same rank-sum test by hand.
+    The methods' rows must share one threshold rule (``rows_of_rule``)."""
     names = list(dict.fromkeys(r.method for r in rows))
     methods = [r for r in rows if r.method not in REFERENCES]
+    rules = sorted({r.threshold_rule for r in methods})
+    if len(rules) > 1:
+        raise InvalidInputError(
+            f"summarise one threshold rule at a time (rows_of_rule), got rules {rules}"
+        )
     as_evaluation = [
         EvaluationRow(parse_method(r.method), f"{r.subject}/{r.session}", r.accuracy, 0, r.ticks)
         for r in methods
