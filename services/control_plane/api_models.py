@@ -8,6 +8,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from orthosis.algorithm.algorithm_config import OracleSettings, Thresholds
+from orthosis.algorithm.threshold_suggestion import ThresholdSuggestion
 
 Watchdog = Literal["ok", "holding", "override", "calibration", "unknown"]
 # Names, not the wire's integers: the page and scripts read them.
@@ -47,6 +48,21 @@ class ConfigApplied(BaseModel):
 
     config_version: int
     applied_version: int
+
+
+class ThresholdSuggestionView(BaseModel):
+    """The thresholds the device's latest calibration suggests. Advice only: a therapist
+    applies them (or not) with ``PUT /devices/{device}/thresholds``."""
+
+    device: str
+    calibration_id: str
+    snapshot_id: int = Field(description="the snapshot of the model the calibration trained")
+    created_wall_ns: int = Field(description="when it was stored (ns since 1970)")
+    thresholds: Thresholds = Field(description="the suggested L^R, L^O, L^C")
+    how: ThresholdSuggestion = Field(
+        description="how they were found: rule, folds, candidate grid with the cross-validated "
+        "motor-command accuracy of each, and the accuracy at the default 0.5"
+    )
 
 
 SnapshotName = Annotated[str, Field(min_length=1, max_length=200)]

@@ -39,6 +39,9 @@ from orthosis_services.control_plane.routes.health import health_router
 from orthosis_services.control_plane.routes.override import override_router
 from orthosis_services.control_plane.routes.snapshots import snapshots_router
 from orthosis_services.control_plane.routes.stream import stream_router
+from orthosis_services.control_plane.routes.threshold_suggestion import (
+    threshold_suggestion_router,
+)
 from orthosis_services.control_plane.settings import ControlPlaneSettings
 from orthosis_services.control_plane.snapshots import Snapshots
 from orthosis_services.control_plane.store import Store
@@ -74,6 +77,7 @@ def create_app(
             save_and_deploy=snapshots.save_and_deploy,
             audit=snapshots.audit,
             present=link.board.services,
+            keep_suggestion=store.add_threshold_suggestion,
         )
     )
 
@@ -113,6 +117,7 @@ def create_app(
     app.include_router(health_router(), prefix="/api")
     app.include_router(devices_router(link, store, overrides), prefix="/api")
     app.include_router(config_router(link, config_changes), prefix="/api")
+    app.include_router(threshold_suggestion_router(link, store), prefix="/api")
     app.include_router(snapshots_router(link, snapshots, store), prefix="/api")
     app.include_router(audit_router(store), prefix="/api")
     app.include_router(stream_router(link), prefix="/api")

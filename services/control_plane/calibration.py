@@ -11,6 +11,7 @@ from types import MappingProxyType
 
 import zenoh
 
+from orthosis.algorithm.threshold_suggestion import ThresholdSuggestion
 from orthosis.errors import InvalidInputError
 from orthosis.model.model_file import Model
 from orthosis.protocols import ProtocolTiming, ScriptedSession, abbreviated_protocol
@@ -58,6 +59,9 @@ class CalibrationDeps:
     # the services holding a liveliness token for a device, as the control plane's one
     # presence watch has seen them (the same the devices endpoint reports)
     present: Callable[[str], set[str]]
+    # keep the thresholds a calibration suggests, with the snapshot of the model it trained
+    keep_suggestion: Callable[[str, str, int, ThresholdSuggestion], object]
+    #                         device, calibration_id, snapshot_id, suggestion
     protocols: Mapping[str, Callable[[], ScriptedSession]] = field(
         default_factory=lambda: PROTOCOLS
     )
@@ -105,7 +109,7 @@ class Calibrations:
             run = CalibrationRun(
                 self._deps.session, device, factory(), who,
                 deploy=self._deps.save_and_deploy, audit=self._deps.audit,
-                training=self._deps.training,
+                keep_suggestion=self._deps.keep_suggestion, training=self._deps.training,
                 motor_seq_start=running.motor_seq if running is not None else 0,
             )  # fmt: skip
             # Audited before it is kept and started, all under the lock: a failing audit

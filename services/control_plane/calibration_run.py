@@ -2,7 +2,9 @@
 protocol on the bus (``keys.cue``) with its label (``keys.label``), drives the motor as the
 protocol says (``keys.calibration_motor``, repeated as the motor bridge's heartbeat), records
 the device's sensors, and at the end trains the initial ensemble and standardisation exactly
-as ``orthosis train`` does, stores the model as a snapshot and deploys it."""
+as ``orthosis train`` does, stores the model as a snapshot and deploys it, and keeps the
+thresholds suggested from the same recording (``algorithm.threshold_suggestion``) for the
+therapist to apply or not."""
 
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ import zenoh
 
 from orthosis.algorithm.algorithm_config import AlgorithmConfig
 from orthosis.algorithm.methods import train
+from orthosis.algorithm.threshold_suggestion import ThresholdSuggestion, suggest_thresholds
 from orthosis.errors import OrthosisError
 from orthosis.intents import Intent, MotorCommand
 from orthosis.model.model_file import Method, Model
@@ -105,6 +108,7 @@ class CalibrationFailedError(ControlPlaneError):
 
 DeployFunction = Callable[[str, Model, str, str, Principal], tuple[int, int]]
 AuditFunction = Callable[[Principal, str, str, object, object], None]
+KeepSuggestionFunction = Callable[[str, str, int, ThresholdSuggestion], object]
 
 
 class CalibrationRun:
@@ -119,6 +123,7 @@ class CalibrationRun:
         *,
         deploy: DeployFunction,
         audit: AuditFunction,
+        keep_suggestion: KeepSuggestionFunction,
         training: TrainingChoice,
         motor_seq_start: int,
     ) -> None:
@@ -129,6 +134,7 @@ class CalibrationRun:
         self._session = session
         self._deploy = deploy
         self._audit = audit
+        self._keep_suggestion = keep_suggestion
         self._training = training
         self._cancel = threading.Event()
         self._lock = threading.Lock()
@@ -191,6 +197,7 @@ class CalibrationRun:
                 seed=self._training.seed,
                 algorithm=AlgorithmConfig(),
             )
+            suggestion, suggestion_note = self._suggest(capture)
             with self._lock:
                 if self._cancel.is_set():
                     raise CalibrationCancelledError("cancelled before deployment")
@@ -201,6 +208,8 @@ class CalibrationRun:
                 f"{self._training.seed}, {capture.n_ticks} labelled ticks"
             )
             snapshot_id, version = self._deploy(device, model, f"calibration {stamp}", note, who)
+            if suggestion is not None:
+                self._keep_suggestion(device, self.calibration_id, snapshot_id, suggestion)
         except CalibrationCancelledError:
             logger.info("%s: calibration %s cancelled", device, self.calibration_id)
             self._set(state=CalibrationState.CANCELLED, cue=None, instruction=None)
@@ -219,8 +228,21 @@ class CalibrationRun:
         self._set(state=CalibrationState.DONE, snapshot_id=snapshot_id, model_version=version)
         self._audit_quietly(
             "calibration_deployed",
-            {"snapshot_id": snapshot_id, "model_version": version, "ticks": capture.n_ticks},
-        )
+            {"snapshot_id": snapshot_id, "model_version": version, "ticks": capture.n_ticks,
+             "threshold_suggestion": suggestion_note},
+        )  # fmt: skip
+
+    def _suggest(self, capture: Recording) -> tuple[ThresholdSuggestion | None, object]:
+        """The suggestion from the calibration, and what the audit says of it. A recording
+        too short to cross-validate still deploys its model: the suggestion is advice."""
+        try:
+            suggestion = suggest_thresholds(
+                self._training.method, capture, seed=self._training.seed
+            )
+        except OrthosisError as error:
+            logger.warning("%s: no threshold suggestion: %s", self.device, error)
+            return None, {"error": str(error)}
+        return suggestion, suggestion.thresholds.model_dump()
 
     def _audit_quietly(self, action: str, after: dict[str, object]) -> None:
         try:

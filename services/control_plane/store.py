@@ -1,6 +1,7 @@
-"""The control plane's SQLite database: each device's current config, model snapshots and the
-audit log. One connection guarded by a lock (callers come from many threads), WAL journal,
-schema created on first open and migrated by numbered steps recorded in ``user_version``."""
+"""The control plane's SQLite database: each device's current config, model snapshots, the
+thresholds suggested by its calibrations and the audit log. One connection guarded by a lock
+(callers come from many threads), WAL journal, schema created on first open and migrated by
+numbered steps recorded in ``user_version``."""
 
 from __future__ import annotations
 
@@ -12,6 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
+from orthosis.algorithm.threshold_suggestion import ThresholdSuggestion
 from orthosis.errors import InvalidInputError, ModelFormatError
 from orthosis.model.model_file import Model, model_from_dict
 from orthosis.wire.messages import DeviceConfig, decode, encode
@@ -57,6 +61,17 @@ _MIGRATIONS: tuple[str, ...] = (
         after TEXT NOT NULL
     );
     """,
+    """
+    CREATE TABLE threshold_suggestion (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        device TEXT NOT NULL,
+        calibration_id TEXT NOT NULL,
+        snapshot_id INTEGER NOT NULL,
+        created_wall_ns INTEGER NOT NULL,
+        document TEXT NOT NULL
+    );
+    CREATE INDEX threshold_suggestion_device ON threshold_suggestion (device, id);
+    """,
 )
 SCHEMA_VERSION = len(_MIGRATIONS)
 
@@ -78,6 +93,19 @@ class SnapshotRow:
     automatic: bool
     model_version: int
     oracle_updates: int
+
+
+@dataclass(frozen=True)
+class StoredSuggestion:
+    """The thresholds a calibration suggested, with the calibration and the snapshot of the
+    model it trained (the suggestion was cross-validated on the same recording)."""
+
+    id: int
+    device: str
+    calibration_id: str
+    snapshot_id: int
+    created_wall_ns: int
+    suggestion: ThresholdSuggestion
 
 
 @dataclass(frozen=True)
@@ -107,6 +135,7 @@ class AuditRow(AuditEntry):
 
 
 _AUDIT_COLUMNS = "who, role, device, action, before, after, id, wall_time_ns"
+_SUGGESTION_COLUMNS = "id, device, calibration_id, snapshot_id, created_wall_ns, document"
 _SNAPSHOT_COLUMNS = (
     "id, device, name, note, created_wall_ns, created_by, automatic, model_version, oracle_updates"
 )
@@ -234,6 +263,36 @@ class Store:
             raise SnapshotNotFoundError(f"no snapshot {snapshot_id}")
         return _snapshot_of(row)
 
+    # --- threshold suggestions ----------------------------------------------------------------
+
+    def add_threshold_suggestion(
+        self, device: str, calibration_id: str, snapshot_id: int, suggestion: ThresholdSuggestion
+    ) -> StoredSuggestion:
+        document = suggestion.model_dump_json()
+        with self._lock, self._transaction():
+            cursor = self._connection.execute(
+                "INSERT INTO threshold_suggestion (device, calibration_id, snapshot_id,"
+                " created_wall_ns, document) VALUES (?, ?, ?, ?, ?)",
+                (device, calibration_id, snapshot_id, time.time_ns(), document),
+            )
+            suggestion_id = cursor.lastrowid
+            assert suggestion_id is not None
+            row = self._connection.execute(
+                f"SELECT {_SUGGESTION_COLUMNS} FROM threshold_suggestion WHERE id = ?",
+                (suggestion_id,),
+            ).fetchone()
+        return _suggestion_of(row)
+
+    def latest_threshold_suggestion(self, device: str) -> StoredSuggestion | None:
+        """The newest calibration's suggestion for ``device``, or None if it has none."""
+        with self._lock:
+            row = self._connection.execute(
+                f"SELECT {_SUGGESTION_COLUMNS} FROM threshold_suggestion WHERE device = ?"
+                " ORDER BY id DESC LIMIT 1",
+                (device,),
+            ).fetchone()
+        return None if row is None else _suggestion_of(row)
+
     # --- audit --------------------------------------------------------------------------------
 
     def audit(self, entry: AuditEntry) -> None:
@@ -296,6 +355,17 @@ def _snapshot_of(row: tuple[Any, ...]) -> SnapshotRow:
         id=row[0], device=row[1], name=row[2], note=row[3], created_wall_ns=row[4],
         created_by=row[5], automatic=bool(row[6]), model_version=row[7], oracle_updates=row[8],
     )  # fmt: skip
+
+
+def _suggestion_of(row: tuple[Any, ...]) -> StoredSuggestion:
+    try:
+        suggestion = ThresholdSuggestion.model_validate_json(row[5])
+    except ValidationError as error:
+        # The same answer as a damaged snapshot: stored data that fails validation (409).
+        raise CorruptSnapshotError(
+            f"threshold suggestion {row[0]} of device {row[1]!r} is invalid: {error}"
+        ) from None
+    return StoredSuggestion(row[0], row[1], row[2], row[3], row[4], suggestion)
 
 
 def _model_of(snapshot_id: int, format_version: int, data: str) -> Model:

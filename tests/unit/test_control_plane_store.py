@@ -11,6 +11,7 @@ import pytest
 
 from orthosis.algorithm.algorithm_config import Thresholds
 from orthosis.algorithm.methods import train
+from orthosis.algorithm.threshold_suggestion import suggest_thresholds
 from orthosis.model.model_file import Model
 from orthosis.sim.simulated_subject import calibration_recording
 from orthosis.wire.messages import DeviceConfig
@@ -146,3 +147,26 @@ def test_the_newest_audited_entry_of_some_actions_per_device(tmp_path: Path) -> 
     assert (device, row.after, row.who) == ("d1", {"seq": 99}, "alice")
     assert row.id == 4
     store.close()
+
+
+def test_threshold_suggestions_are_kept_newest_first_across_opens(tmp_path: Path) -> None:
+    path = tmp_path / "cp.sqlite3"
+    recording = calibration_recording(0)
+    first = suggest_thresholds("se-partial", recording)
+    second = suggest_thresholds("dssm-partial", recording, seed=2)
+    store = Store(path)
+    assert store.latest_threshold_suggestion("d1") is None
+    store.add_threshold_suggestion("d1", "cal-a", 1, first)
+    stored = store.add_threshold_suggestion("d1", "cal-b", 2, second)
+    store.add_threshold_suggestion("d2", "cal-c", 3, first)
+    store.close()
+    reopened = Store(path)
+    latest = reopened.latest_threshold_suggestion("d1")
+    assert latest == stored
+    assert latest is not None
+    assert (latest.calibration_id, latest.snapshot_id, latest.suggestion) == ("cal-b", 2, second)
+    with sqlite3.connect(path) as connection:
+        connection.execute("UPDATE threshold_suggestion SET document = '{}' WHERE device = 'd2'")
+    with pytest.raises(CorruptSnapshotError, match="threshold suggestion 3 of device 'd2'"):
+        reopened.latest_threshold_suggestion("d2")
+    reopened.close()
