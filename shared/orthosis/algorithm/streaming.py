@@ -16,6 +16,7 @@ import numpy as np
 
 from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
 from orthosis.algorithm.armband_alignment import ArmbandAligner, Realignment
+from orthosis.algorithm.class_tracking import ClassTracker, MeanUpdate, shift_learner_means
 from orthosis.algorithm.ensemble import (
     NO_LABEL,
     Ensemble,
@@ -222,16 +223,24 @@ class DeviceStream:
     With an ``aligner`` (aligned-dssm) each tick's standardised features are first turned by
     the shift in force; the ensemble and the oracle see the turned features, and the aligner
     scores them too, so a re-alignment takes effect from the next tick — as a model update.
+    With a ``tracker`` (tracking-dssm) the class-mean tracker then sees the same features, and
+    the learners' means move by its change from the next tick, after any oracle update.
     """
 
     def __init__(
-        self, ensemble: Ensemble, config: AlgorithmConfig, aligner: ArmbandAligner | None = None
+        self,
+        ensemble: Ensemble,
+        config: AlgorithmConfig,
+        aligner: ArmbandAligner | None = None,
+        tracker: ClassTracker | None = None,
     ) -> None:
         self.config = config
         self.inference = InferenceState(ensemble, config)
         self.oracle = OracleState(ensemble.size)
         self.aligner = aligner
+        self.tracker = tracker
         self.realignments: list[Realignment] = []
+        self.mean_updates: list[MeanUpdate] = []
 
     def step(self, features: FloatArray) -> TickOutput:
         if self.aligner is not None:
@@ -251,20 +260,37 @@ class DeviceStream:
             realignment = self.aligner.observe(features)
             if realignment is not None:
                 self.realignments.append(realignment)
+        if self.tracker is not None:
+            mean_update = self.tracker.observe(features)
+            if mean_update is not None:
+                self.mean_updates.append(mean_update)
+                self.inference.adopt(
+                    shift_learner_means(
+                        self.inference.ensemble,
+                        mean_update.change,
+                        self.tracker.model.emg_columns,
+                    )
+                )
         return output
 
     def to_dict(self) -> dict[str, Any]:
         state = {"inference": self.inference.to_dict(), "oracle": self.oracle.to_dict()}
         if self.aligner is not None:
             state["aligner"] = self.aligner.to_dict()
+        if self.tracker is not None:
+            state["tracker"] = self.tracker.to_dict()
         return state
 
     @classmethod
     def from_dict(
-        cls, data: dict[str, Any], config: AlgorithmConfig, aligner: ArmbandAligner | None = None
+        cls,
+        data: dict[str, Any],
+        config: AlgorithmConfig,
+        aligner: ArmbandAligner | None = None,
+        tracker: ClassTracker | None = None,
     ) -> DeviceStream:
-        """Restore; ``aligner`` (its model and settings) is given by the caller, its state
-        comes from ``data``."""
+        """Restore; ``aligner`` and ``tracker`` (their models and settings) are given by the
+        caller, their state comes from ``data``."""
         inference = InferenceState.from_dict(data["inference"], config)
         if (aligner is None) != ("aligner" not in data):
             raise InvalidInputError(
@@ -272,9 +298,17 @@ class DeviceStream:
                 f"{'has' if 'aligner' in data else 'lacks'} one, "
                 f"{'none' if aligner is None else 'one'} given"
             )
-        stream = cls(inference.ensemble, config, aligner)
+        if (tracker is None) != ("tracker" not in data):
+            raise InvalidInputError(
+                "stream state and restore disagree on the class tracker: state "
+                f"{'has' if 'tracker' in data else 'lacks'} one, "
+                f"{'none' if tracker is None else 'one'} given"
+            )
+        stream = cls(inference.ensemble, config, aligner, tracker)
         stream.inference = inference
         stream.oracle = OracleState.from_dict(data["oracle"])
         if aligner is not None:
             aligner.restore(data["aligner"])
+        if tracker is not None:
+            tracker.restore(data["tracker"])
         return stream

@@ -18,6 +18,7 @@ from orthosis.algorithm.armband_alignment import (
     AlignmentSettings,
     ArmbandAligner,
 )
+from orthosis.algorithm.class_tracking import ClassTracker, TrackingSettings
 from orthosis.algorithm.ensemble import Ensemble
 from orthosis.algorithm.learner_document import (
     LearnerDocument,
@@ -34,9 +35,14 @@ MODEL_FORMAT: Literal["orthosis-model"] = "orthosis-model"
 # document is still read, and a model without alignment is still written as version 1.
 MODEL_FORMAT_VERSION: Literal[1] = 1
 ALIGNED_FORMAT_VERSION: Literal[2] = 2
-READABLE_FORMAT_VERSIONS = (MODEL_FORMAT_VERSION, ALIGNED_FORMAT_VERSION)
+# Version 3 adds the ``tracking`` block (method tracking-dssm).
+TRACKING_FORMAT_VERSION: Literal[3] = 3
+READABLE_FORMAT_VERSIONS = (MODEL_FORMAT_VERSION, ALIGNED_FORMAT_VERSION, TRACKING_FORMAT_VERSION)
 
-Method = Literal["se-full", "se-partial", "sm-partial", "dssm-partial", "aligned-dssm"]
+Method = Literal[
+    "se-full", "se-partial", "sm-partial", "dssm-partial", "aligned-dssm", "tracking-dssm"
+]
+ALIGNED_METHODS: tuple[Method, ...] = ("aligned-dssm", "tracking-dssm")
 
 
 class StandardiserDocument(BaseModel):
@@ -106,13 +112,52 @@ def alignment_document(
     )
 
 
+class TrackingDocument(BaseModel):
+    """The class-mean tracker of tracking-dssm: its settings and its state as of this model
+    version (``class_tracking.ClassTracker``); ``offset`` is the one the learners carry."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    settings: TrackingSettings = TrackingSettings()
+    counts: list[float] = Field(default_factory=lambda: [0.0] * 3, min_length=3, max_length=3)
+    sums: list[list[float]] | None = None  # None: nothing tracked yet
+    means: list[list[float]] | None = None
+    offset: list[list[float]] | None = None
+    fit_gain_nats: float | None = None
+    updates: int = Field(0, ge=0)
+
+    def state(self) -> dict[str, Any]:
+        """The tracker's ``restore`` state (an empty block: it starts on the next tick)."""
+        zeros = np.zeros((3, EMG_CHANNELS)).tolist()
+        return {
+            "counts": self.counts,
+            "sums": self.sums or zeros,
+            "means": self.means,
+            "fit_gain": self.fit_gain_nats,
+            "served": self.offset or zeros,
+            "updates": self.updates,
+        }
+
+
+def tracking_document(tracker: ClassTracker) -> TrackingDocument:
+    return TrackingDocument(
+        settings=tracker.settings,
+        counts=tracker.counts.tolist(),
+        sums=tracker.sums.tolist(),
+        means=tracker.means.tolist(),
+        offset=tracker.served.tolist(),
+        fit_gain_nats=tracker.fit_gain,
+        updates=tracker.updates,
+    )
+
+
 class ModelDocument(BaseModel):
     """What ``orthosis train -o model.json`` writes and every service loads."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     format: Literal["orthosis-model"] = MODEL_FORMAT
-    format_version: Literal[1, 2] = MODEL_FORMAT_VERSION
+    format_version: Literal[1, 2, 3] = MODEL_FORMAT_VERSION
     method: Method
     model_version: int = Field(0, ge=0)
     oracle_updates: int = Field(0, ge=0)
@@ -122,12 +167,20 @@ class ModelDocument(BaseModel):
     algorithm: AlgorithmConfig = AlgorithmConfig()
     training: dict[str, Any] = Field(default_factory=dict)
     alignment: AlignmentDocument | None = None
+    tracking: TrackingDocument | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> ModelDocument:
         d = len(self.feature_names)
-        if (self.method == "aligned-dssm") != (self.alignment is not None):
-            raise ValueError("an alignment block goes with method aligned-dssm, and only with it")
+        if (self.method in ALIGNED_METHODS) != (self.alignment is not None):
+            raise ValueError(
+                "an alignment block goes with methods aligned-dssm and tracking-dssm, and only "
+                "with them"
+            )
+        if (self.method == "tracking-dssm") != (self.tracking is not None):
+            raise ValueError("a tracking block goes with method tracking-dssm, and only with it")
+        if self.tracking is not None and self.format_version < TRACKING_FORMAT_VERSION:
+            raise ValueError(f"tracking needs format_version {TRACKING_FORMAT_VERSION}")
         if self.alignment is not None:
             if self.format_version < ALIGNED_FORMAT_VERSION:
                 raise ValueError(f"alignment needs format_version {ALIGNED_FORMAT_VERSION}")
@@ -184,10 +237,27 @@ class Model:
             document.to_model(self.standardiser), document.settings, document.shift
         )
 
+    def new_tracker(self) -> ClassTracker | None:
+        """The class-mean tracker in the state of this version (None: not tracking-dssm)."""
+        document, alignment = self.document.tracking, self.alignment
+        if document is None or alignment is None:
+            return None
+        tracker = ClassTracker(alignment, document.settings)
+        if document.means is not None:
+            tracker.restore(document.state())
+        return tracker
+
     def with_update(
-        self, ensemble: Ensemble, *, oracle_updates: int, shift: int, realignments: int
+        self,
+        ensemble: Ensemble,
+        *,
+        oracle_updates: int,
+        shift: int,
+        realignments: int,
+        tracking: TrackingDocument | None = None,
     ) -> Model:
-        """The next model version after an oracle update and/or a re-alignment."""
+        """The next model version after an oracle update, a re-alignment and/or a class-mean
+        update (``tracking``: the tracker's state now; None keeps the document's)."""
         update: dict[str, Any] = {
             "learners": ensemble_to_documents(ensemble),
             "model_version": self.document.model_version + 1,
@@ -197,6 +267,8 @@ class Model:
             update["alignment"] = self.document.alignment.model_copy(
                 update={"shift": shift, "realignments": realignments}
             )
+        if tracking is not None and self.document.tracking is not None:
+            update["tracking"] = tracking
         return Model(self.document.model_copy(update=update))
 
     def to_json(self) -> str:
@@ -212,11 +284,18 @@ def build_model(
     algorithm: AlgorithmConfig,
     training: dict[str, Any],
     alignment: AlignmentDocument | None = None,
+    tracking: TrackingDocument | None = None,
 ) -> Model:
+    version: Literal[1, 2, 3] = MODEL_FORMAT_VERSION
+    if tracking is not None:
+        version = TRACKING_FORMAT_VERSION
+    elif alignment is not None:
+        version = ALIGNED_FORMAT_VERSION
     return Model(
         ModelDocument(
-            format_version=MODEL_FORMAT_VERSION if alignment is None else ALIGNED_FORMAT_VERSION,
+            format_version=version,
             alignment=alignment,
+            tracking=tracking,
             method=method,
             feature_names=list(feature_names),
             standardiser=StandardiserDocument(

@@ -10,10 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
-from orthosis.algorithm.algorithm_config import Thresholds
+from orthosis.algorithm.algorithm_config import AlgorithmConfig, Thresholds
 from orthosis.algorithm.armband_alignment import Realignment, align_stream
 from orthosis.algorithm.batch import StreamResult, run_stream
+from orthosis.algorithm.class_tracking import MeanUpdate
 from orthosis.algorithm.methods import METHODS, OUR_METHODS, train
+from orthosis.algorithm.streaming import DeviceStream
+from orthosis.array_types import FloatArray
 from orthosis.datasets.recording_source import load_source
 from orthosis.errors import InvalidInputError
 from orthosis.model.model_file import Method, Model
@@ -76,12 +79,46 @@ def run_model_aligned(
     if thresholds is not None:
         config = config.model_copy(update={"thresholds": thresholds})
     features = model.standardiser.transform(selected.features)
+    if model.document.tracking is not None:
+        result, realignments, _ = run_tracked(model, features, config)
+        return result, realignments
     alignment = model.alignment
     document = model.document.alignment
     if alignment is None or document is None:
         return run_stream(model.ensemble, config, features), ()
     stream = align_stream(alignment, document.settings, features, document.shift)
     return run_stream(model.ensemble, config, stream.features), stream.realignments
+
+
+def run_tracked(
+    model: Model, features: FloatArray, config: AlgorithmConfig
+) -> tuple[StreamResult, tuple[Realignment, ...], tuple[MeanUpdate, ...]]:
+    """tracking-dssm on standardised ``features`` (n, d), tick by tick with the per-sample
+    engine the services run (its class means change every few blocks, which the batch
+    engine does not model); also its re-alignments and class-mean updates."""
+    stream = DeviceStream(model.ensemble, config, model.new_aligner(), model.new_tracker())
+    n = features.shape[0]
+    intents = np.empty(n, dtype=np.int8)
+    commands = np.empty(n, dtype=np.int8)
+    ensemble = np.empty((3, n))
+    entropies = np.empty((model.ensemble.size, n))
+    update_ticks: list[int] = []
+    for tick in range(n):
+        before = stream.oracle.oracle_updates
+        output = stream.step(features[tick])
+        intents[tick], commands[tick] = int(output.intent), int(output.command)
+        ensemble[:, tick], entropies[:, tick] = output.ensemble, output.entropies
+        if stream.oracle.oracle_updates > before:
+            update_ticks.append(tick)
+    result = StreamResult(
+        intents=intents,
+        commands=commands,
+        ensemble=ensemble,
+        entropies=entropies,
+        update_ticks=tuple(update_ticks),
+        final_ensemble=stream.inference.ensemble,
+    )
+    return result, tuple(stream.realignments), tuple(stream.mean_updates)
 
 
 def evaluate(
