@@ -34,6 +34,7 @@ from orthosis.studies.real_data_study import (
     StudyRow,
     lab_protocols,
     protocol_source,
+    rows_of_rule,
     run_protocol,
 )
 from orthosis_services.cli import study_command
@@ -122,9 +123,11 @@ def shortened(protocol: StudyProtocol, tmp_path: Path) -> StudyProtocol:
 @pytest.mark.data
 def test_a_study_run_yields_every_method_in_both_variants(tmp_path: Path) -> None:
     present(SUBJECTS[0])
-    rows: list[StudyRow] = []
+    every: list[StudyRow] = []
     for protocol in subject_protocols(DATA, SUBJECTS[0]):
-        rows += run_protocol(shortened(protocol, tmp_path), seeds=(0,))
+        every += run_protocol(shortened(protocol, tmp_path), seeds=(0,))
+    assert {r.threshold_rule for r in every} == {"0.5", "suggested"}
+    rows = rows_of_rule(every, "0.5")
     expected = {
         "se-full",
         "se-partial",
@@ -151,7 +154,7 @@ def test_a_study_run_yields_every_method_in_both_variants(tmp_path: Path) -> Non
         assert by_key[(name, "sm-partial")] == direct.motor_command_accuracy
     effects = view_effects(rows)
     assert {e.method for e in effects} == expected
-    report = study_command.markdown_report(StudyResult(tuple(rows), (), (0,)), "test")
+    report = study_command.markdown_report(StudyResult(tuple(every), (), (0,)), "test")
     assert "What the motor view adds" in report
 
 
