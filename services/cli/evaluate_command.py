@@ -1,4 +1,4 @@
-"""``orthosis evaluate``: train the paper's methods and ours (aligned-dssm) on recordings and
+"""``orthosis evaluate``: train the paper's methods and ours (aligned-dssm, tracking-dssm) on recordings and
 print Table II's numbers."""
 
 from __future__ import annotations

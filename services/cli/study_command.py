@@ -46,6 +46,7 @@ METHOD_ORDER = (
     "sm-partial",
     "dssm-partial",
     "aligned-dssm",
+    "tracking-dssm",
     *REFERENCES,
 )
 PROTOCOL_TITLES = {

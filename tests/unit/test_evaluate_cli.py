@@ -51,20 +51,27 @@ def test_lab_evaluation_prints_the_table_and_writes_json(tmp_path: Path) -> None
     result = orthosis("evaluate", "--train", lab("jx_02_short"), "--test", *tests, "--json", out)
     assert result.returncode == 0, result.stderr
     assert "se-full skipped" in result.stdout
-    for method in ("se-partial", "sm-partial", "dssm-partial", "aligned-dssm (ours)"):
+    for method in (
+        "se-partial",
+        "sm-partial",
+        "dssm-partial",
+        "aligned-dssm (ours)",
+        "tracking-dssm (ours)",
+    ):
         assert method in result.stdout
     document = json.loads(out.read_text())
     rows = document["results"]
     assert {(r["method"], r["recording"]) for r in rows} == {
         (m, t)
-        for m in ("se-partial", "sm-partial", "dssm-partial", "aligned-dssm")
+        for m in ("se-partial", "sm-partial", "dssm-partial", "aligned-dssm", "tracking-dssm")
         for t in ("jx_00", "jx_01", "jx_30", "jx_60")
     }
     for row in rows:
         assert 0.0 <= row["motor_command_accuracy"] <= 1.0
         assert isinstance(row["oracle_updates"], int)
-        assert row["origin"] == ("ours" if row["method"] == "aligned-dssm" else "paper")
-        if row["method"] not in ("dssm-partial", "aligned-dssm"):
+        ours = ("aligned-dssm", "tracking-dssm")
+        assert row["origin"] == ("ours" if row["method"] in ours else "paper")
+        if row["method"] not in ("dssm-partial", *ours):
             assert row["oracle_updates"] == 0
             assert row["realignments"] == []
     # The unrotated sessions are far easier than the rotated ones, for every method.

@@ -61,7 +61,7 @@ def test_a_small_experiment_writes_table_ii_as_markdown_and_json_and_fig_3(
     assert document["config"]["subjects"] == 2
     rows = document["rows"]
     # subjects × tests × (se + seeded × seeds) × threshold rules
-    assert len(rows) == 2 * 1 * (2 + 3 * 2) * 2
+    assert len(rows) == 2 * 1 * (2 + 4 * 2) * 2
     assert {row["threshold_rule"] for row in rows} == {"0.5", "suggested"}
     assert {row["method"] for row in rows} == {
         "se-full",
@@ -69,8 +69,10 @@ def test_a_small_experiment_writes_table_ii_as_markdown_and_json_and_fig_3(
         "sm-partial",
         "dssm-partial",
         "aligned-dssm",
+        "tracking-dssm",
     }
     assert "| Aligned-DSSM (ours) |" in markdown
+    assert "| Tracking-DSSM (ours) |" in markdown
     assert all(0.0 <= row["accuracy"] <= 1.0 for row in rows)
     titles = [(t["title"], t["threshold_rule"]) for t in document["tables"]]
     assert titles[2] == ("mean over ensemble seeds 0, 1", "0.5")
@@ -93,9 +95,16 @@ def test_the_experiment_is_deterministic_and_its_rows_complete() -> None:
     assert {(r.test, r.method) for r in first.rows} == {
         (t, m)
         for t in (1, 2)
-        for m in ("se-full", "se-partial", "sm-partial", "dssm-partial", "aligned-dssm")
+        for m in (
+            "se-full",
+            "se-partial",
+            "sm-partial",
+            "dssm-partial",
+            "aligned-dssm",
+            "tracking-dssm",
+        )
     }
-    seeded = ("sm-partial", "dssm-partial", "aligned-dssm")
+    seeded = ("sm-partial", "dssm-partial", "aligned-dssm", "tracking-dssm")
     assert all(r.seed == (3 if r.method in seeded else None) for r in first.rows)
     trace = first.figure
     assert trace is not None

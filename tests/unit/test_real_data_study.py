@@ -177,6 +177,7 @@ def test_study_on_synthetic_folders(tmp_path: Path, capsys: pytest.CaptureFixtur
         "sm-partial",
         "dssm-partial",
         "aligned-dssm",
+        "tracking-dssm",
         CEILING_LDA,
         CEILING_ENSEMBLE,
         ALWAYS_EXTEND,
@@ -190,12 +191,13 @@ def test_study_on_synthetic_folders(tmp_path: Path, capsys: pytest.CaptureFixtur
             assert 0.4 < row["accuracy"] < 0.6
         else:  # separable holds: only the transitions cost accuracy
             assert row["accuracy"] > 0.9, row
-        seeded = ("sm-partial", "dssm-partial", "aligned-dssm", CEILING_ENSEMBLE)
+        seeded = ("sm-partial", "dssm-partial", "aligned-dssm", "tracking-dssm", CEILING_ENSEMBLE)
         seeds = 2 if row["method"] in seeded else 1
         assert len(row["seed_accuracies"]) == seeds
     summary = {s["method"]: s for s in document["summary"]["cote-allard"]}
     assert summary["dssm-partial"]["p_value_vs_reference"] is None
     assert summary["aligned-dssm"]["origin"] == "ours"
+    assert summary["tracking-dssm"]["origin"] == "ours"
     assert summary["dssm-partial"]["origin"] == "paper"
     assert summary[ALWAYS_EXTEND]["p_value_vs_reference"] < 0.05
     assert "| A | Test0 |" in out.out

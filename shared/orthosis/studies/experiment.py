@@ -2,7 +2,7 @@
 
 Per subject (``SimulatedSubject(first_subject_seed + i)``, every effect on by default) five
 recordings, each with its own armband placement (re-seat) and fresh fatigue: recording 0
-the abbreviated protocol (trains se-partial, sm-partial, dssm-partial and our aligned-dssm),
+the abbreviated protocol (trains se-partial, sm-partial, dssm-partial and ours, aligned-dssm and tracking-dssm),
 recording 1 the
 complete protocol (trains se-full), recordings 2–4 complete test recordings. The ensemble
 methods are trained once per ensemble seed; the se methods have no randomness and are
@@ -41,7 +41,12 @@ from orthosis.sim.simulated_subject import (
 from orthosis.studies.evaluation import run_model
 from orthosis.studies.metrics import motor_command_accuracy
 
-SEEDED_METHODS: tuple[Method, ...] = ("sm-partial", "dssm-partial", "aligned-dssm")
+SEEDED_METHODS: tuple[Method, ...] = (
+    "sm-partial",
+    "dssm-partial",
+    "aligned-dssm",
+    "tracking-dssm",
+)
 CALIBRATION_RECORDING, FULL_RECORDING, FIRST_TEST_RECORDING = 0, 1, 2
 
 

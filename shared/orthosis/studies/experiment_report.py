@@ -26,6 +26,7 @@ DISPLAY_NAMES: dict[Method, str] = {
     "sm-partial": "SM-partial",
     "dssm-partial": "DSSM-partial",
     "aligned-dssm": "Aligned-DSSM (ours)",
+    "tracking-dssm": "Tracking-DSSM (ours)",
 }
 
 
