@@ -1,5 +1,5 @@
-"""``orthosis evaluate``: train the paper's methods and ours (aligned-dssm, tracking-dssm) on recordings and
-print Table II's numbers."""
+"""``orthosis evaluate``: train the paper's methods and ours (aligned-dssm, tracking-dssm) on
+recordings and print Table II's numbers."""
 
 from __future__ import annotations
 

@@ -2,12 +2,12 @@
 
 Per subject (``SimulatedSubject(first_subject_seed + i)``, every effect on by default) five
 recordings, each with its own armband placement (re-seat) and fresh fatigue: recording 0
-the abbreviated protocol (trains se-partial, sm-partial, dssm-partial and ours, aligned-dssm and tracking-dssm),
-recording 1 the
-complete protocol (trains se-full), recordings 2–4 complete test recordings. The ensemble
-methods are trained once per ensemble seed; the se methods have no randomness and are
-trained once. Every model runs over each test recording in the batch engine, from the
-initial stream state, and is scored by motor-command accuracy — at both threshold rules:
+the abbreviated protocol (trains se-partial, sm-partial, dssm-partial and ours, aligned-dssm
+and tracking-dssm), recording 1 the complete protocol (trains se-full), recordings 2–4
+complete test recordings. The ensemble methods are trained once per ensemble seed; the se
+methods have no randomness and are trained once. Every model runs over each test recording
+in the batch engine (tracking-dssm in the per-sample engine), from the initial stream
+state, and is scored by motor-command accuracy — at both threshold rules:
 0.5, and the thresholds suggested from the model's own training recording
 (``algorithm.threshold_suggestion``).
 """
