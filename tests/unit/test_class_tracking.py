@@ -12,7 +12,12 @@ from orthosis.algorithm.streaming import DeviceStream
 from orthosis.errors import InvalidInputError
 from orthosis.model.model_file import Model, model_from_dict, tracking_document
 from orthosis.recording import EMG_FEATURE_NAMES, Recording
-from orthosis.studies.evaluation import run_model_aligned, run_tracked, select_model_columns
+from orthosis.studies.evaluation import (
+    run_model_aligned,
+    run_tracked,
+    run_tracked_per_sample,
+    select_model_columns,
+)
 from orthosis.studies.metrics import motor_command_accuracy
 
 
@@ -90,6 +95,28 @@ def test_a_weaker_close_is_followed_and_recognised_again(calibration: Recording)
     tracked = motor_command_accuracy(result.commands, labels)
     aligned = motor_command_accuracy(commands_of("aligned-dssm", calibration, test), labels)
     assert tracked > aligned + 0.05
+
+
+@pytest.mark.parametrize("gain", [0.5, 1.0])
+def test_the_batch_engine_equals_the_per_sample_engine(calibration: Recording, gain: float) -> None:
+    gains = np.array([1.0, 1.0, 1.0, 1.0, gain, gain, gain, 1.0])
+    features, _ = session(np.random.default_rng(7), 5000, gains)
+    model = train("tracking-dssm", calibration, seed=3)
+    standardised = model.standardiser.transform(features)
+    config = model.document.algorithm
+    reference, realigned, updates = run_tracked_per_sample(model, standardised, config)
+    assert (len(updates) > 0) == (gain < 1.0)
+    batch, batch_realigned, batch_updates = run_tracked(model, standardised, config)
+    assert batch_realigned == realigned
+    assert [u.tick for u in batch_updates] == [u.tick for u in updates]
+    assert np.array_equal(batch.commands, reference.commands)
+    assert np.array_equal(batch.intents, reference.intents)
+    assert np.array_equal(batch.ensemble, reference.ensemble)
+    assert batch.update_ticks == reference.update_ticks
+    for ours, theirs in zip(
+        batch.final_ensemble.learners, reference.final_ensemble.learners, strict=True
+    ):
+        assert np.array_equal(ours.means, theirs.means)
 
 
 def test_learners_move_only_on_their_emg_channels(calibration: Recording) -> None:

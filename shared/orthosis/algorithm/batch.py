@@ -10,6 +10,7 @@ per-sample engine, with almost no work thrown away.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import bottleneck as bn
@@ -38,6 +39,9 @@ from orthosis.intents import (
 )
 
 CHUNK_TICKS = 4096
+# A change of the ensemble decided outside the oracle (tracking-dssm's class means): after
+# tick ``[0]`` the ensemble becomes ``[1](ensemble)``, after any oracle update at that tick.
+EnsembleChange = tuple[int, Callable[[Ensemble], Ensemble]]
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,14 @@ class _Run:
         self._empty_buffers()
         return changed
 
+    def replace(self, change: Callable[[Ensemble], Ensemble]) -> list[int]:
+        """Adopt ``change(ensemble)``, the oracle's buffers kept (as ``InferenceState.adopt``
+        does); every learner counts as changed."""
+        self.ensemble = change(self.ensemble)
+        self.coefs = self.ensemble.coefficients(self.config.covariance_regularisation)
+        self.stacked = stack_coefficients(self.coefs, self.ensemble.subsets, self.columns.shape[0])
+        return list(range(self.ensemble.size))
+
 
 def run_stream(
     ensemble: Ensemble,
@@ -153,18 +165,25 @@ def run_stream(
     features: FloatArray,
     *,
     chunk_ticks: int = CHUNK_TICKS,
+    ensemble_changes: Sequence[EnsembleChange] = (),
 ) -> StreamResult:
     """Run the method over standardised ``features`` (n, d) from the initial stream state.
 
     ``chunk_ticks`` changes only speed and memory, never the result (tests vary it).
+    ``ensemble_changes`` (in tick order) apply as the per-sample engine applies them.
     """
+    pending = list(ensemble_changes)
     columns = np.ascontiguousarray(np.asarray(features, dtype=np.float64).T)  # (d, n)
     n = columns.shape[1]
     run = _Run(ensemble, config, columns)
     window = run.window
     prefix = np.empty((ensemble.size, N_CLASSES, 0))  # raw Φ of the previous window-1 ticks
-    for start in range(0, n, chunk_ticks):
+    start = 0
+    while start < n:
         stop = min(n, start + chunk_ticks)
+        if pending:
+            # A chunk ends at the next outside change, so a change never recomputes ticks.
+            stop = min(stop, max(start + 1, pending[0][0] + 1))
         raw = learner_probabilities(run.stacked, columns[:, start:stop])
         history = np.concatenate([prefix, raw], axis=2)  # raw Φ as the per-sample engine saw it
         offset = prefix.shape[2]
@@ -173,24 +192,31 @@ def run_stream(
         position = 0
         length = stop - start
         while position < length:
-            rest = slice(position, length)
+            limit = length
+            if pending and pending[0][0] < stop:
+                limit = max(position + 1, pending[0][0] - start + 1)
+            rest = slice(position, limit)
             used = (
                 run.scan_oracle(start + position, filtered[:, :, rest], entropies[:, rest])
                 if config.adapt
-                else length - position
+                else limit - position
             )
             done = slice(position, position + used)
             run.emit(start + position, filtered[:, :, done], entropies[:, done])
             position += used
+            changed: list[int] = []
             if config.adapt and run.pooled >= config.oracle.pool_size:
                 changed = run.update(start + position - 1)
-                if changed and position < length:
-                    _recompute(run, changed, history, offset, position, start, stop)
-                    filtered[changed, :, position:] = _recomputed_median(
-                        history[changed], offset + position, window
-                    )
-                    entropies[changed, position:] = entropy(filtered[changed, :, position:])
+            while pending and pending[0][0] <= start + position - 1:
+                changed = run.replace(pending.pop(0)[1])
+            if changed and position < length:
+                _recompute(run, changed, history, offset, position, start, stop)
+                filtered[changed, :, position:] = _recomputed_median(
+                    history[changed], offset + position, window
+                )
+                entropies[changed, position:] = entropy(filtered[changed, :, position:])
         prefix = history[:, :, max(0, history.shape[2] - (window - 1)) :]
+        start = stop
     return StreamResult(
         intents=run.intents,
         commands=run.commands,

@@ -73,9 +73,16 @@ class MeanUpdate:
 def _posteriors(
     means: FloatArray, precision: FloatArray, log_priors: FloatArray, emg: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """Class posteriors (n, 3) and mixture log-density (n,) of EMG rows (n, 8)."""
-    centred = emg[:, None, :] - means[None, :, :]
-    quadratic = np.einsum("nki,ij,nkj->nk", centred, precision, centred)
+    """Class posteriors (n, 3) and mixture log-density (n,) of EMG rows (n, 8).
+
+    Element-wise sums in a fixed order, no einsum or matrix product: those may round
+    differently with the arrays' memory alignment, and the per-sample and batch engines must
+    agree to the bit."""
+    centred = emg[:, None, :] - means[None, :, :]  # (n, 3, 8)
+    quadratic = np.zeros(centred.shape[:2])
+    for i in range(centred.shape[2]):
+        for j in range(centred.shape[2]):
+            quadratic += centred[:, :, i] * precision[i, j] * centred[:, :, j]
     scores = log_priors[None, :] - 0.5 * quadratic
     density: FloatArray = logsumexp(scores, axis=1)
     posteriors: FloatArray = np.exp(scores - density[:, None])
@@ -104,18 +111,19 @@ class ClassTracker:
         self.block.append(np.asarray(features, dtype=np.float64)[list(self.model.emg_columns)])
         if len(self.block) < self.settings.block_ticks:
             return None
-        emg = np.array(self.block)
+        emg = np.array(self.block, order="C")
         self.block = []
         return self.step(emg, self.tick)
 
     def step(self, emg: FloatArray, tick: int) -> MeanUpdate | None:
-        """One EM step on a whole block of EMG rows (block, 8) ending at ``tick``."""
+        """One EM step on a whole block of row-major EMG rows (block, 8) ending at ``tick``."""
         settings, model = self.settings, self.model
         posteriors, _ = _posteriors(self.means, model.precision, model.log_priors, emg)
         posteriors = posteriors * (posteriors.max(axis=1) > settings.confidence)[:, None]
         decay = float(np.exp(-emg.shape[0] / settings.forgetting_ticks))
         self.counts = decay * self.counts + posteriors.sum(axis=0)
-        self.sums = decay * self.sums + posteriors.T @ emg
+        weighted = np.stack([(posteriors[:, [c]] * emg).sum(axis=0) for c in range(N_CLASSES)])
+        self.sums = decay * self.sums + weighted
         prior = settings.prior_ticks
         self.means = (self.sums + prior * model.means) / (self.counts[:, None] + prior)
         _, tracked = _posteriors(self.means, model.precision, model.log_priors, emg)
@@ -164,6 +172,26 @@ class ClassTracker:
         self.updates = int(data["updates"])
         self.block = [np.array(row, dtype=np.float64) for row in data.get("block", [])]
         self.tick = int(data.get("tick", -1))
+
+
+def track_stream(tracker: ClassTracker, features: FloatArray) -> tuple[MeanUpdate, ...]:
+    """The batch twin of ``observe`` over a whole stream of features (n, d) as the ensemble
+    sees them: every update in order (an incomplete last block is never stepped)."""
+    size = tracker.settings.block_ticks
+    # Row-major, as ``observe`` stacks its rows: a sum over the ticks of a column-major block
+    # runs pairwise in another order and rounds differently.
+    emg = np.ascontiguousarray(
+        np.asarray(features, dtype=np.float64)[:, list(tracker.model.emg_columns)]
+    )
+    updates = []
+    for start in range(0, emg.shape[0] - size + 1, size):
+        tracker.tick = start + size - 1
+        update = tracker.step(emg[start : start + size], tracker.tick)
+        if update is not None:
+            updates.append(update)
+    tracker.block = list(emg[emg.shape[0] - emg.shape[0] % size :])
+    tracker.tick = emg.shape[0] - 1
+    return tuple(updates)
 
 
 def shift_learner_means(

@@ -6,6 +6,7 @@ import math
 import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,7 @@ import numpy as np
 from orthosis.algorithm.algorithm_config import AlgorithmConfig, Thresholds
 from orthosis.algorithm.armband_alignment import Realignment, align_stream
 from orthosis.algorithm.batch import StreamResult, run_stream
-from orthosis.algorithm.class_tracking import MeanUpdate
+from orthosis.algorithm.class_tracking import MeanUpdate, shift_learner_means, track_stream
 from orthosis.algorithm.methods import METHODS, OUR_METHODS, train
 from orthosis.algorithm.streaming import DeviceStream
 from orthosis.array_types import FloatArray
@@ -93,9 +94,29 @@ def run_model_aligned(
 def run_tracked(
     model: Model, features: FloatArray, config: AlgorithmConfig
 ) -> tuple[StreamResult, tuple[Realignment, ...], tuple[MeanUpdate, ...]]:
-    """tracking-dssm on standardised ``features`` (n, d), tick by tick with the per-sample
-    engine the services run (its class means change every few blocks, which the batch
-    engine does not model); also its re-alignments and class-mean updates."""
+    """tracking-dssm on standardised ``features`` (n, d); also its re-alignments and class-mean
+    updates. Like the re-alignment, the tracker reads only features, so its updates are
+    decided first and the batch engine then applies each from the tick after it."""
+    alignment, aligner_document = model.alignment, model.document.alignment
+    tracker = model.new_tracker()
+    if alignment is None or aligner_document is None or tracker is None:
+        raise InvalidInputError(f"model of method {model.document.method} does not track")
+    stream = align_stream(alignment, aligner_document.settings, features, aligner_document.shift)
+    updates = track_stream(tracker, stream.features)
+    columns = alignment.emg_columns
+    changes = [
+        (update.tick, partial(shift_learner_means, change=update.change, emg_columns=columns))
+        for update in updates
+    ]
+    result = run_stream(model.ensemble, config, stream.features, ensemble_changes=changes)
+    return result, stream.realignments, updates
+
+
+def run_tracked_per_sample(
+    model: Model, features: FloatArray, config: AlgorithmConfig
+) -> tuple[StreamResult, tuple[Realignment, ...], tuple[MeanUpdate, ...]]:
+    """``run_tracked`` tick by tick in the per-sample engine the services run (the reference
+    the tests hold the batch path equal to)."""
     stream = DeviceStream(model.ensemble, config, model.new_aligner(), model.new_tracker())
     n = features.shape[0]
     intents = np.empty(n, dtype=np.int8)
