@@ -4,15 +4,17 @@ it runs in the service's worker thread."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from orthosis.algorithm.algorithm_config import OracleSettings
 from orthosis.algorithm.armband_alignment import ArmbandAligner, Realignment
+from orthosis.algorithm.class_tracking import ClassTracker, MeanUpdate, shift_learner_means
 from orthosis.algorithm.ensemble import Ensemble
 from orthosis.algorithm.streaming import OracleState
-from orthosis.model.model_file import Model
+from orthosis.model.model_file import Model, tracking_document
 from orthosis.model.model_lineage import ModelSwitch, announcement_of
 from orthosis.wire import keys
 from orthosis.wire.messages import DeviceConfig, LearnerOutputs, ModelAnnouncement, OracleStatus
@@ -24,6 +26,20 @@ from orthosis_services.bus.served_model import ModelDevice, is_newer_config
 
 SERVICE = "oracle"
 KEPT_CONFIGS = 8  # inference is at most a few ticks behind a config change, never 8 changes
+
+
+@dataclass(frozen=True)
+class TickChanges:
+    """What one tick changed: an oracle update of the learners, an armband re-alignment, a
+    class-mean update (each None when it did not happen). Any of them is a new model."""
+
+    updated: Ensemble | None
+    realignment: Realignment | None
+    mean_update: MeanUpdate | None
+
+    @property
+    def any(self) -> bool:
+        return not (self.updated is None and self.realignment is None and self.mean_update is None)
 
 
 class DeviceOracle(ModelDevice):
@@ -40,6 +56,10 @@ class DeviceOracle(ModelDevice):
         # aligned-dssm: the armband re-alignment detector runs here, in lockstep with the
         # oracle, on the features as inference turned them; a re-alignment is a new model.
         self.aligner: ArmbandAligner | None = model.new_aligner()
+        # tracking-dssm: the class-mean tracker runs here too, on the same features, after
+        # the aligner (as in ``DeviceStream.step``); a mean update is a new model, and the
+        # model document carries the tracker's state, so a snapshot restores it.
+        self.tracker: ClassTracker | None = model.new_tracker()
         self._behind_reported: int | None = None
         self._statuses = TypedPublisher(
             session, keys.oracle_status(device), OracleStatus, Delivery.CONTROL_STREAM
@@ -85,9 +105,13 @@ class DeviceOracle(ModelDevice):
             updated = self.state.observe(
                 self.model.ensemble, features, filtered, entropies, settings
             )
-            realignment = None if self.aligner is None else self.aligner.observe(features)
-            if updated is not None or realignment is not None:
-                self._announce(updated or self.model.ensemble, message, realignment)
+            changes = TickChanges(
+                updated=updated,
+                realignment=None if self.aligner is None else self.aligner.observe(features),
+                mean_update=None if self.tracker is None else self.tracker.observe(features),
+            )
+            if changes.any:
+                self._announce(changes, message)
         # After the announcement: inference waits for this status, then for its model version.
         self._statuses.put(
             OracleStatus(
@@ -130,6 +154,9 @@ class DeviceOracle(ModelDevice):
             self.state.oracle_updates = model.document.oracle_updates
             if self.aligner is not None:
                 self.aligner.shift = model.alignment_shift
+        # Either way the tracker is the adopted model's: fresh for a recalibration, and for
+        # the same lineage (e.g. a restored snapshot) the tracked state the learners carry.
+        self.tracker = model.new_tracker()
 
     def on_config(self, received: Received[DeviceConfig]) -> None:
         config = received.message
@@ -168,44 +195,87 @@ class DeviceOracle(ModelDevice):
             np.asarray(message.entropies, dtype=np.float64),
         )
 
-    def _announce(
-        self, updated: Ensemble, message: LearnerOutputs, realignment: Realignment | None = None
-    ) -> None:
-        previous = self.model.ensemble.learners
-        samples = [
-            int(new.class_counts.sum() - old.class_counts.sum())
-            for new, old in zip(updated.learners, previous, strict=True)
-        ]
+    def _announce(self, changes: TickChanges, message: LearnerOutputs) -> None:
+        """Announce the model after this tick's changes, in force from the next tick, and
+        tell of each change."""
+        model = self._next_model(changes)
+        announcement = announcement_of(
+            model, self.device, tick=message.seq, sensor_time_ns=message.sensor_time_ns
+        )
+        previous = self.model.ensemble
+        self._announcements.put(announcement)
+        self.serve(model, announcement)
+        if changes.realignment is not None:
+            self._realigned(changes.realignment, model, message)
+        if changes.mean_update is not None:
+            self._means_tracked(changes.mean_update, model, message)
+        if changes.updated is not None:
+            self._learners_updated(changes.updated, previous, model, message)
+
+    def _next_model(self, changes: TickChanges) -> Model:
+        """The next model version: the oracle-updated (or current) ensemble, its class means
+        moved by the mean update's change — the order ``DeviceStream.step`` applies them."""
+        ensemble = self.model.ensemble if changes.updated is None else changes.updated
+        if changes.mean_update is not None and self.tracker is not None:
+            ensemble = shift_learner_means(
+                ensemble, changes.mean_update.change, self.tracker.model.emg_columns
+            )
         document = self.model.document.alignment
-        model = self.model.with_update(
-            updated,
+        realignment = changes.realignment
+        return self.model.with_update(
+            ensemble,
             oracle_updates=self.state.oracle_updates,
             shift=self.model.alignment_shift if realignment is None else realignment.shift,
             realignments=(0 if document is None else document.realignments)
             + (realignment is not None),
+            tracking=None if self.tracker is None else tracking_document(self.tracker),
         )
-        announcement = announcement_of(
-            model, self.device, tick=message.seq, sensor_time_ns=message.sensor_time_ns
+
+    def _realigned(self, realignment: Realignment, model: Model, message: LearnerOutputs) -> None:
+        self.events.event(
+            "armband_realigned",
+            "info",
+            f"armband turned back by {realignment.shift} electrode(s) (was "
+            f"{realignment.previous_shift}) from tick {message.seq + 1}, model version "
+            f"{model.version}: {realignment.evidence_nats:.0f} nats of evidence",
+            model_version=model.version,
+            tick=message.seq,
+            previous_shift=realignment.previous_shift,
+            shift=realignment.shift,
+            shift_degrees=realignment.shift * 45.0,
+            evidence_nats=realignment.evidence_nats,
+            sensor_time_ns=message.sensor_time_ns,
         )
-        self._announcements.put(announcement)
-        self.serve(model, announcement)
-        if realignment is not None:
-            self.events.event(
-                "armband_realigned",
-                "info",
-                f"armband turned back by {realignment.shift} electrode(s) (was "
-                f"{realignment.previous_shift}) from tick {message.seq + 1}, model version "
-                f"{model.version}: {realignment.evidence_nats:.0f} nats of evidence",
-                model_version=model.version,
-                tick=message.seq,
-                previous_shift=realignment.previous_shift,
-                shift=realignment.shift,
-                shift_degrees=realignment.shift * 45.0,
-                evidence_nats=realignment.evidence_nats,
-                sensor_time_ns=message.sensor_time_ns,
+
+    def _means_tracked(self, update: MeanUpdate, model: Model, message: LearnerOutputs) -> None:
+        # Offsets are in standardised units: one unit is one standard deviation of that
+        # electrode over the calibration, which a therapist knows as "the calibration's spread".
+        largest = float(np.max(np.abs(update.offset)))
+        if update.engaged:
+            what = (
+                f"class means follow the session (largest move {largest:.2f} calibration spreads)"
             )
-            if sum(samples) == 0:
-                return  # a re-alignment alone: no learner changed
+        else:
+            what = "back to the calibration's class means (they fit the session again)"
+        self.events.event(
+            "class_means_tracked",
+            "info",
+            f"{what} from tick {message.seq + 1}, model version {model.version}",
+            model_version=model.version,
+            tick=message.seq,
+            engaged=update.engaged,
+            fit_gain_nats=update.fit_gain_nats,
+            largest_offset_sd=largest,
+            sensor_time_ns=message.sensor_time_ns,
+        )
+
+    def _learners_updated(
+        self, updated: Ensemble, previous: Ensemble, model: Model, message: LearnerOutputs
+    ) -> None:
+        samples = [
+            int(new.class_counts.sum() - old.class_counts.sum())
+            for new, old in zip(updated.learners, previous.learners, strict=True)
+        ]
         self.events.event(
             "model_updated",
             "info",
