@@ -118,7 +118,7 @@ def test_the_experiment_is_deterministic_and_its_rows_complete() -> None:
         if r.method == "dssm-partial" and r.test == 1 and r.threshold_rule == "0.5"
     )
     for rule in ("0.5", "suggested"):
-        assert len([r for r in first.rows if r.threshold_rule == rule]) == 2 * 5
+        assert len([r for r in first.rows if r.threshold_rule == rule]) == 2 * 6
 
 
 def test_suggested_rows_run_at_the_thresholds_suggested_from_the_training_recording() -> None:

@@ -324,10 +324,10 @@ def test_study_on_one_real_subject(tmp_path: Path) -> None:
     )
     assert study_command.run(args) == 0
     every = json.loads(json_path.read_text())["results"]
-    assert len(every) == (5 * 2 + 3) * 2  # five methods at both threshold rules, references
+    assert len(every) == (6 * 2 + 3) * 2  # six methods at both threshold rules, references
     rows = [r for r in every if r["threshold_rule"] == "0.5"]
     by_key = {(r["method"], r["session"]): r for r in rows}
-    assert len(rows) == 8 * 2  # five methods (ours included), three references
+    assert len(rows) == 9 * 2  # six methods (ours included), three references
     # The same number from the evaluator on the same selectors.
     session = DATA / "myoarmband" / "Male0"
     direct = evaluate(
