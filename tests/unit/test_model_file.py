@@ -145,7 +145,10 @@ def test_aligned_model_is_format_2_and_paper_models_stay_format_1(tmp_path: Path
     ("mutate", "expected"),
     [
         (lambda d: d.update(format_version=1), "format_version 2"),
-        (lambda d: d.update(method="dssm-partial"), "goes with methods aligned-dssm and tracking-dssm"),
+        (
+            lambda d: d.update(method="dssm-partial"),
+            "goes with methods aligned-dssm and tracking-dssm",
+        ),
         (lambda d: d["alignment"].update(shift=8), "alignment.shift"),
         (lambda d: d["alignment"].update(means=[[0.0] * 8] * 2), "alignment means"),
     ],
