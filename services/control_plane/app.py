@@ -19,6 +19,7 @@ from starlette.exceptions import HTTPException  # what FastAPI raises on an unpa
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from orthosis_services.control_plane.auth import TokenRegistry, build_registry
+from orthosis_services.control_plane.body_limit import BodySizeLimit
 from orthosis_services.control_plane.calibration import CalibrationDeps, Calibrations
 from orthosis_services.control_plane.config_changes import ConfigChanges
 from orthosis_services.control_plane.errors import (
@@ -114,6 +115,8 @@ def create_app(
         )
     _add_error_handlers(app)
     app.add_middleware(UnexpectedErrorAnswer)
+    # Outermost: an oversized body is refused before anything reads it.
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.include_router(health_router(), prefix="/api")
     app.include_router(devices_router(link, store, overrides), prefix="/api")
     app.include_router(config_router(link, config_changes), prefix="/api")

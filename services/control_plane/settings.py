@@ -64,6 +64,10 @@ class ControlPlaneSettings(ServiceSettings):
     snapshot_every_updates: int = Field(
         0, ge=0, description="automatic snapshot every N oracle updates of a device (0: off)"
     )
+    max_body_bytes: int = Field(
+        1_048_576, ge=1024, description="largest request body accepted (larger: 413, unread)",
+        json_schema_extra=environment_only(),
+    )  # fmt: skip
     rate_window_s: float = Field(
         2.0, gt=0.0, le=60.0, description="window of the message rates in the device status",
         json_schema_extra=environment_only(),

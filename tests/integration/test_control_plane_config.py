@@ -9,7 +9,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import httpx
@@ -286,3 +286,34 @@ def test_development_mode_accepts_the_placeholder(
     control_plane = start_control_plane("--development")
     with control_plane.client() as client:
         assert client.get("/api/devices").status_code == 200
+
+
+def test_an_oversized_body_is_refused_before_it_is_read(
+    start_control_plane: StartControlPlane,
+) -> None:
+    control_plane = start_control_plane("--device", DEVICE, "--ack-timeout-s", "1")
+    url = f"/api/devices/{DEVICE}/thresholds"
+    sent = 0
+
+    def fifty_megabytes() -> Iterator[bytes]:
+        nonlocal sent
+        for _ in range(50):
+            sent += 1
+            yield b" " * 1_000_000
+
+    with control_plane.client() as client:
+        # Declared: refused on the header alone, after at most a little of the body is read.
+        declared = client.put(
+            url, content=fifty_megabytes(), headers={"content-length": "50000000"}
+        )
+        assert declared.status_code == 413
+        assert "1048576 bytes" in declared.json()["detail"]
+        assert sent < 50  # the client was stopped long before the 50 MB were out
+        # Chunked, with no length: refused once the limit is passed.
+        sent = 0
+        chunked = client.put(url, content=fifty_megabytes())
+        assert chunked.status_code == 413
+        assert "more than 1048576 bytes" in chunked.json()["detail"]
+        # A body within the limit still reaches validation, and the server is still there.
+        assert client.put(url, json={**CHANGED, "relax": 1.5}).status_code == 422
+        assert client.get("/api/health").status_code == 200

@@ -81,6 +81,7 @@ PUBLISHED_FLAGS: dict[str, set[str]] = {
 # Secrets and installation limits: set only by the environment or the settings file.
 ENVIRONMENT_ONLY = {
     ("control_plane", "tokens"), ("control_plane", "rate_window_s"),
+    ("control_plane", "max_body_bytes"),
     ("recorder", "max_payload_bytes"), ("motor_bridge", "min_position_counts"),
     ("motor_bridge", "max_position_counts"), ("motor_bridge", "max_speed_counts_per_s"),
 }  # fmt: skip
