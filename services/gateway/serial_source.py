@@ -129,11 +129,16 @@ class SerialLineSource:
                 logger.debug("%s still absent: %s", self.description, error)
                 continue
             # The device may have rebooted meanwhile; if not, its numbering simply goes on.
-            self._order.reset()
-            self._button = self._firmware_link = self._button_sent_ns = None
+            self._forget_line_state()
             report.notice("serial_port_restored", f"{self.description} is back")
             return True
         return False
+
+    def _forget_line_state(self) -> None:
+        """What the line told of the device before a boot or a reconnection: its frame order,
+        its button (so the next state is sent at once) and its host link."""
+        self._order.reset()
+        self._button = self._firmware_link = self._button_sent_ns = None
 
     def _problem(self, report: SourceReport, reason: str, text: str, count: int = 1) -> None:
         # ``problems`` counts frames; the report counts occurrences (one gap is one event).
@@ -142,8 +147,7 @@ class SerialLineSource:
 
     def _accept(self, frame: Frame, report: SourceReport) -> DeviceReading | None:
         if frame.frame_type == "B":
-            self._order.reset()
-            self._button = self._firmware_link = self._button_sent_ns = None
+            self._forget_line_state()
             self._device_rx_errors = 0
             report.notice(
                 "device_boot",

@@ -11,6 +11,7 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import serial
@@ -72,25 +73,35 @@ def intent_feed(session: zenoh.Session, intent: Intent) -> Iterator[IntentFeed]:
         feed.close()
 
 
-def start_device(start_service: StartService, port_dir: Path) -> ServiceProcess:
-    return start_service(
+@dataclass(frozen=True)
+class DevicePath:
+    """The emulated device on its port, the gateway reading it and (maybe) the bridge."""
+
+    port: Path
+    device: ServiceProcess
+    bridge: ServiceProcess | None
+
+
+def start_device_path(
+    start_service: StartService, tmp_path: Path, *, with_bridge: bool
+) -> DevicePath:
+    port_dir = tmp_path / "ports"
+    port = port_dir / f"{DEVICE}.tty"
+    device = start_service(
         "device_emulator", "device_emulator", [DEVICE], "--device", DEVICE,
         "--port-dir", str(port_dir), "--seed", "3",
     )  # fmt: skip
-
-
-def start_gateway(start_service: StartService, port: Path) -> ServiceProcess:
-    return start_service(
+    start_service(
         "gateway", "gateway", [DEVICE], "--device", DEVICE, "--source", "serial",
         "--port", str(port),
     )  # fmt: skip
-
-
-def start_bridge(start_service: StartService, port: Path) -> ServiceProcess:
-    return start_service(
-        "motor_bridge", "motor_bridge", [DEVICE], "--device", DEVICE, "--model-version", "1",
-        "--no-query-model", "--motor", "serial", "--port", str(port),
-    )  # fmt: skip
+    bridge = None
+    if with_bridge:
+        bridge = start_service(
+            "motor_bridge", "motor_bridge", [DEVICE], "--device", DEVICE,
+            "--model-version", "1", "--no-query-model", "--motor", "serial", "--port", str(port),
+        )  # fmt: skip
+    return DevicePath(port, device, bridge)
 
 
 def encoder_reaches(
@@ -110,20 +121,28 @@ def still_positions(encoder: Collector[MotorPositionSample], seconds: float) -> 
     return [sample.motor_position_counts for sample in encoder.drain()]
 
 
-def expect_event(events: Collector[Event], kind: str) -> Event:
-    return events.expect(lambda e: e.kind == kind, what=f"{kind} event", timeout_s=10)
+def expect_events(events: Collector[Event], *kinds: str) -> dict[str, Event]:
+    """The first event of each kind from now on, in whatever order they come: the gateway
+    and the motor bridge notice the same cable independently."""
+    found: dict[str, Event] = {}
+    while len(found) < len(kinds):
+        missing = tuple(kind for kind in kinds if kind not in found)
+
+        def wanted(event: Event, missing: tuple[str, ...] = missing) -> bool:
+            return event.kind in missing
+
+        event = events.expect(wanted, what=f"{' and '.join(missing)} event", timeout_s=10)
+        found[event.kind] = event
+    return found
 
 
 def test_the_motor_follows_the_bridge_and_the_button_wins(
     session: zenoh.Session, collect: Collect, start_service: StartService, tmp_path: Path
 ) -> None:
-    port = tmp_path / "ports" / f"{DEVICE}.tty"
     encoder = collect(keys.sensor(DEVICE, Modality.MOTOR), MotorPositionSample)
     truth = collect(keys.simulation_truth(DEVICE), LabelSample)
     bridge = Bridge(collect, DEVICE)
-    start_device(start_service, tmp_path / "ports")
-    start_gateway(start_service, port)
-    start_bridge(start_service, port)
+    start_device_path(start_service, tmp_path, with_bridge=True)
     encoder_reaches(encoder, below=NEAR_EXTENDED)  # powered up, tendon extended
     # The subject is told to close (and does, by the truth topic); the classifier says open:
     # the motor goes where the bridge sends it.
@@ -160,12 +179,10 @@ def test_the_motor_follows_the_bridge_and_the_button_wins(
 def test_a_killed_bridge_leaves_the_motor_to_the_firmware_timeout(
     session: zenoh.Session, collect: Collect, start_service: StartService, tmp_path: Path
 ) -> None:
-    port = tmp_path / "ports" / f"{DEVICE}.tty"
     encoder = collect(keys.sensor(DEVICE, Modality.MOTOR), MotorPositionSample)
     events = collect(keys.events(DEVICE), Event)
-    start_device(start_service, tmp_path / "ports")
-    start_gateway(start_service, port)
-    bridge = start_bridge(start_service, port)
+    bridge = start_device_path(start_service, tmp_path, with_bridge=True).bridge
+    assert bridge is not None
     with intent_feed(session, Intent.OPEN):
         # Kill the bridge while the tendon is on its way: the firmware stops it mid-stroke.
         encoder_reaches(encoder, above=300.0)
@@ -181,25 +198,21 @@ def test_a_killed_bridge_leaves_the_motor_to_the_firmware_timeout(
 def test_an_unplugged_port_is_reported_and_reconnected(
     session: zenoh.Session, collect: Collect, start_service: StartService, tmp_path: Path
 ) -> None:
-    port = tmp_path / "ports" / f"{DEVICE}.tty"
     encoder = collect(keys.sensor(DEVICE, Modality.MOTOR), MotorPositionSample)
     events = collect(keys.events(DEVICE), Event)
     bridge = Bridge(collect, DEVICE)
-    device = start_device(start_service, tmp_path / "ports")
-    start_gateway(start_service, port)
-    start_bridge(start_service, port)
+    device = start_device_path(start_service, tmp_path, with_bridge=True).device
     with intent_feed(session, Intent.OPEN) as feed:
         encoder_reaches(encoder, above=NEAR_RETRACTED)
         device.process.send_signal(signal.SIGUSR1)  # the cable is pulled
+        lost = expect_events(events, "serial_port_lost", "motor_port_lost")
         for kind, service in (("serial_port_lost", "gateway"), ("motor_port_lost", "motor_bridge")):
-            event = expect_event(events, kind)
-            assert (event.service, event.severity) == (service, "error")
+            assert (lost[kind].service, lost[kind].severity) == (service, "error")
         state = bridge.states.expect(lambda m: not m.connected, what="motor state unknown")
         assert state.position_counts > NEAR_RETRACTED  # the last known position
         feed.intent = Intent.CLOSE  # decided while unplugged: reaches the motor once back
         device.process.send_signal(signal.SIGUSR2)  # and put back in
-        for kind in ("serial_port_restored", "motor_port_restored"):
-            expect_event(events, kind)
+        expect_events(events, "serial_port_restored", "motor_port_restored")
         bridge.states.expect(lambda m: m.connected, what="the motor reachable again")
         encoder_reaches(encoder, below=NEAR_EXTENDED)
 
@@ -207,11 +220,9 @@ def test_an_unplugged_port_is_reported_and_reconnected(
 def test_malformed_downlink_lines_are_counted_and_move_nothing(
     session: zenoh.Session, collect: Collect, start_service: StartService, tmp_path: Path
 ) -> None:
-    port = tmp_path / "ports" / f"{DEVICE}.tty"
     encoder = collect(keys.sensor(DEVICE, Modality.MOTOR), MotorPositionSample)
     events = collect(keys.events(DEVICE), Event)
-    start_device(start_service, tmp_path / "ports")
-    start_gateway(start_service, port)
+    port = start_device_path(start_service, tmp_path, with_bridge=False).port
     before = still_positions(encoder, 0.3)
     # A second host on the line writing garbage: wrong checksums, unknown types, a command
     # out of range, an overlong line, non-ASCII — and a retract without a valid CRC.
