@@ -21,6 +21,7 @@ from typing import Protocol, TypeVar
 import zenoh
 
 from orthosis_services.bus.errors import BusConnectionError
+from orthosis_services.bus.lifeline import watch_lifeline
 from orthosis_services.bus.service_settings import (
     ServiceSettings,
     add_settings_arguments,
@@ -138,6 +139,7 @@ def run_service(name: str, bus: BusSettings, serve: Serve) -> int:
     """Open the session, run ``serve`` until SIGINT/SIGTERM, close everything; the exit code."""
     stop = threading.Event()
     with stop_on_signals(stop):
+        watch_lifeline(stop)  # started by ``orthosis up``: stop when it is gone
         try:
             session = open_session(bus)
         except BusConnectionError as error:

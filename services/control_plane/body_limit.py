@@ -31,7 +31,7 @@ class BodySizeLimit:
         while True:
             message = await receive()
             if message["type"] != "http.request":  # the client went away: pass that on
-                await self.app(scope, _replay(None, message), send)
+                await self.app(scope, _replay(None, message, receive), send)
                 return
             body = message.get("body", b"")
             size += len(body)
@@ -41,7 +41,7 @@ class BodySizeLimit:
             chunks.append(body)
             if not message.get("more_body", False):
                 break
-        await self.app(scope, _replay(b"".join(chunks), None), send)
+        await self.app(scope, _replay(b"".join(chunks), None, receive), send)
 
     async def _refuse(self, send: Send, what: str) -> None:
         detail = f"request body too large: it {what}; the limit is {self.max_bytes} bytes"
@@ -70,18 +70,19 @@ def _content_length(scope: Scope) -> int | None:
     return None
 
 
-def _replay(body: bytes | None, final: Message | None) -> Receive:
-    """A ``receive`` that gives the buffered ``body`` as one message (or ``final``), then a
-    disconnect for every later call, as a server does once the body is read."""
+def _replay(body: bytes | None, final: Message | None, receive: Receive) -> Receive:
+    """A ``receive`` that gives the buffered ``body`` as one message (or ``final``), then
+    waits on the server's own ``receive``: a streamed or file response listens there for the
+    client going away, so it must not hear a disconnect that did not happen."""
     pending: list[Message] = []
     if body is not None:
         pending.append({"type": "http.request", "body": body, "more_body": False})
     if final is not None:
         pending.append(final)
 
-    async def receive() -> Message:
+    async def replayed() -> Message:
         if pending:
             return pending.pop(0)
-        return {"type": "http.disconnect"}
+        return await receive()
 
-    return receive
+    return replayed

@@ -19,7 +19,11 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from orthosis_services.bus.lifeline import LIFELINE_FD, LIFELINE_GRACE_S
+
 logger = logging.getLogger(__name__)
+
+LIFELINE_GRACE_PER_PHASE_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -98,6 +102,9 @@ class ProcessGroup:
         self._policy = policy
         self._clock = clock
         self._stopping = False
+        # The lifeline (``orthosis_services.bus.lifeline``): every child gets the read end;
+        # the write end lives as long as this process does, and dies with it however it dies.
+        self._lifeline, self._lifeline_writer = os.pipe()
 
     @property
     def names(self) -> list[str]:
@@ -215,12 +222,20 @@ class ProcessGroup:
             stamp = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
             log.write(f"=== {stamp} starting {spec.name}: {' '.join(spec.argv)}\n".encode())
             log.flush()
+            environment = {
+                **self._environment,
+                LIFELINE_FD: str(self._lifeline),
+                # Later stop phases outlive earlier ones here too (the motor bridge the
+                # classifier, the recorder everyone).
+                LIFELINE_GRACE_S: str(LIFELINE_GRACE_PER_PHASE_S * spec.stop_phase),
+            }
             child.process = subprocess.Popen(
                 spec.argv,
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=subprocess.STDOUT,
-                env=self._environment,
+                env=environment,
+                pass_fds=(self._lifeline,),
                 # A process group of its own: a Ctrl-C in the terminal reaches the launcher
                 # only, which then stops the children in order instead of all at once.
                 process_group=0,

@@ -229,6 +229,20 @@ def test_up_runs_supervises_and_stops_the_services_that_exist(
     assert log.count("starting motor_bridge") == 2
 
 
+def test_a_killed_launcher_takes_every_service_with_it(
+    launch: Callable[..., Launcher],
+) -> None:
+    # kill -9 leaves no time to stop anything: the services must notice on their own, by the
+    # lifeline pipe whose last writer dies with the launcher, and stop (the bridge last).
+    launcher = launch("--services", "motor_bridge,recorder,control_plane", "--device", "d1")
+    launcher.wait_up()
+    children = children_of(launcher.process.pid)
+    assert len(children) == 3, children
+    launcher.process.kill()
+    launcher.process.wait()
+    assert wait_until_gone(list(children), timeout_s=15.0) == [], f"orphans: {children}"
+
+
 def test_up_names_the_service_that_does_not_come_up_and_stops_the_others(
     launch: Callable[..., Launcher],
 ) -> None:
