@@ -43,7 +43,10 @@ def documents(node: dict[str, Any], defs: dict[str, Any]) -> st.SearchStrategy[A
         properties = node.get("properties", {})
         if not properties:
             return st.dictionaries(st.text(max_size=8), LEAVES, max_size=3)
-        required = set(node.get("required", []))
+        # A constant (a union's tag) is always given: without it no variant can be told.
+        required = set(node.get("required", [])) | {
+            name for name, sub in properties.items() if "const" in sub
+        }
         return st.fixed_dictionaries(
             {name: documents(sub, defs) for name, sub in properties.items() if name in required},
             optional={
@@ -100,7 +103,13 @@ def test_a_decoder_accepts_or_names_the_fault(schema: type[Message]) -> None:
     published = json_schema(schema)
     accepted = 0
 
-    @settings(max_examples=80, deadline=None, suppress_health_check=list(HealthCheck))
+    # Derandomised: the same examples on every run, so CI sees what a developer saw.
+    @settings(
+        max_examples=80,
+        deadline=None,
+        derandomize=True,
+        suppress_health_check=list(HealthCheck),
+    )
     @given(documents(published, published.get("$defs", {})), st.data())
     def check(document: Any, data: st.DataObject) -> None:
         nonlocal accepted
