@@ -2,7 +2,7 @@
 from the topic's published JSON schema, then broken — a field dropped, replaced by arbitrary
 JSON, by NaN or by an enormous number, an unknown field added, the text cut short. The
 decoder either returns a valid message or raises ``InvalidInputError`` naming the schema;
-nothing else ever escapes it, and what it accepts survives a round trip."""
+nothing else ever escapes it, and what it accepts encodes stably."""
 
 from __future__ import annotations
 
@@ -108,6 +108,7 @@ def test_a_decoder_accepts_or_names_the_fault(schema: type[Message]) -> None:
         max_examples=80,
         deadline=None,
         derandomize=True,
+        database=None,
         suppress_health_check=list(HealthCheck),
     )
     @given(documents(published, published.get("$defs", {})), st.data())
@@ -121,7 +122,11 @@ def test_a_decoder_accepts_or_names_the_fault(schema: type[Message]) -> None:
             return
         accepted += 1
         assert isinstance(message, schema)
-        assert decode(schema, encode(message)) == message
+        # Encoding is stable from the first round on. (Not equality with the decoded message:
+        # a free-form dict, such as an announcement's model document before the follower
+        # validates it, may carry an infinite number, which JSON encodes as null.)
+        again = decode(schema, encode(message))
+        assert encode(again) == encode(message)
 
     check()
     # The documents are near the schema, not noise: some of them are valid messages.
