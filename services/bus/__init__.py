@@ -24,9 +24,8 @@ A service in full (see ``orthosis_services.motor_bridge`` for a real one)::
         def serve(self, stop: threading.Event) -> None:
             session, device = self._session, self._settings.devices[0]
             reporter = bus.RejectionReporter("echo", bus.EventPublisher(session))
-            intents = bus.TypedPublisher(
-                session, keys.intent(device), IntentMessage, bus.Delivery.CONTROL_STREAM
-            )
+            batches = bus.BatchSink(session, "echo")  # a stream travels in batches too
+            intents = bus.StreamPublisher(session, batches, keys.intent(device), IntentMessage)
 
             def on_features(received: bus.Received[FeatureVector]) -> None:
                 ...  # runs in this thread; raise bus.InputRejectedError(reason, text) to reject
@@ -37,6 +36,7 @@ A service in full (see ``orthosis_services.motor_bridge`` for a real one)::
                 with bus.Presence(session, "echo", [device]):  # ready
                     while not stop.is_set():
                         inbox.dispatch(timeout_s=0.01)  # never blocks longer: timers on time
+                        batches.flush()  # the round's intents, one batch for all devices
                         reporter.flush()
             intents.close()
 
@@ -82,6 +82,7 @@ from orthosis_services.bus.service_settings import (
     settings_from_args,
 )
 from orthosis_services.bus.settings_loading import UnknownSettingError, load_settings
+from orthosis_services.bus.stream_publisher import BatchSink, StreamPublisher
 from orthosis_services.bus.typed_subscriber import (
     Inbox,
     Precedence,
@@ -100,6 +101,7 @@ from orthosis_services.bus.zenoh_config import (
 __all__ = [
     "DEFAULT_ENDPOINT",
     "AnySequence",
+    "BatchSink",
     "BusConnectionError",
     "BusSettings",
     "Delivery",
@@ -120,6 +122,7 @@ __all__ = [
     "ServiceError",
     "ServiceSettings",
     "Serving",
+    "StreamPublisher",
     "StreamServiceSettings",
     "Subscription",
     "TypedPublisher",

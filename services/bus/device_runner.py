@@ -15,7 +15,7 @@ from typing import Protocol, TypeVar
 import zenoh
 
 from orthosis.wire import keys
-from orthosis.wire.messages import DeviceConfig
+from orthosis.wire.messages import DeviceConfig, Message
 from orthosis_services.bus.model_follower import ModelFollower, ModelHandler
 from orthosis_services.bus.notice import DeviceEvents
 from orthosis_services.bus.presence import Presence
@@ -23,6 +23,7 @@ from orthosis_services.bus.publisher import EventPublisher
 from orthosis_services.bus.query import query_into
 from orthosis_services.bus.rejections import RejectionReporter
 from orthosis_services.bus.sequence import SequenceGuard
+from orthosis_services.bus.stream_publisher import BatchSink, StreamPublisher
 from orthosis_services.bus.typed_subscriber import Inbox, Subscription
 
 logger = logging.getLogger(__name__)
@@ -40,6 +41,7 @@ class DeviceUnit(Protocol):
 
 
 U = TypeVar("U", bound=DeviceUnit)
+M = TypeVar("M", bound=Message)
 
 
 @dataclass
@@ -53,8 +55,12 @@ class DeviceContext:
     reporter: RejectionReporter
     stop: threading.Event
     publish_event: EventPublisher
+    batches: BatchSink  # the service's stream publishers collect here; sent after each round
     _followers: list[ModelFollower] = field(default_factory=list)
     _threads: list[threading.Thread] = field(default_factory=list)
+
+    def stream_publisher(self, key_expr: str, schema: type[M]) -> StreamPublisher[M]:
+        return StreamPublisher(self.session, self.batches, key_expr, schema)
 
     def events(self, device: str) -> DeviceEvents:
         return DeviceEvents(self.service, device, self.publish_event)
@@ -126,7 +132,8 @@ def serve_devices(
     Hooks: ``open_device`` builds a device's object and subscribes its inputs (in device
     order); ``start`` runs once every device is subscribed, before the service is announced
     ready (start-up queries whose answer must be in force first); ``wake_s`` says how long
-    the next dispatch may wait; ``step`` runs after every dispatch. ``sequence`` checks each
+    the next dispatch may wait; ``step`` runs after every dispatch, and then the round's
+    stream messages go out in batches. ``sequence`` checks each
     stream's ``seq`` (default: resynchronised after ``settings.resync_after_s`` of silence).
     """
     if sequence is None:
@@ -136,7 +143,9 @@ def serve_devices(
     reporter = RejectionReporter(service, publish_event, min_interval_s=settings.event_interval_s)
     with contextlib.ExitStack() as stack:
         inbox = stack.enter_context(Inbox(session, reporter, sequence=sequence))
-        context = DeviceContext(session, service, inbox, reporter, stop, publish_event)
+        batches = BatchSink(session, service)
+        stack.callback(batches.close)
+        context = DeviceContext(session, service, inbox, reporter, stop, publish_event, batches)
         units: list[U] = []
         for device in devices:
             unit = open_device(context, device)
@@ -148,5 +157,7 @@ def serve_devices(
         while not stop.is_set():
             inbox.dispatch(wake_s(units))
             step(units)
+            # One round: everything its messages caused leaves together, a batch per stream.
+            batches.flush()
             reporter.flush()
         context.join()

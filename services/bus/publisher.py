@@ -32,6 +32,7 @@ import zenoh
 
 from orthosis.wire import keys
 from orthosis.wire.messages import Event, Message, encode
+from orthosis.wire.tick_batches import STREAM_OF_TOPIC
 from orthosis_services.bus.entities import undeclare_quietly
 
 logger = logging.getLogger(__name__)
@@ -75,18 +76,13 @@ class TypedPublisher(Generic[M]):
     def __init__(
         self, session: zenoh.Session, key_expr: str, schema: type[M], delivery: Delivery
     ) -> None:
+        if STREAM_OF_TOPIC.get(key_expr.split("/", 2)[-1]) is not None:
+            # The services read streams in batches: a per-device put alone reaches monitors only.
+            raise ValueError(f"{key_expr} is a stream topic: publish it with StreamPublisher")
         self.key_expr = key_expr
         self.schema = schema
         self.delivery = delivery
-        qos = delivery.value
-        self._publisher = session.declare_publisher(
-            key_expr,
-            encoding=_JSON,
-            congestion_control=qos.congestion_control,
-            priority=qos.priority,
-            express=qos.express,
-            reliability=qos.reliability,
-        )
+        self._publisher = declare_typed_publisher(session, key_expr, delivery)
 
     def put(self, message: M) -> None:
         if not isinstance(message, self.schema):
@@ -102,6 +98,21 @@ class TypedPublisher(Generic[M]):
 
     def close(self) -> None:
         undeclare_quietly(self._publisher)
+
+
+def declare_typed_publisher(
+    session: zenoh.Session, key_expr: str, delivery: Delivery
+) -> zenoh.Publisher:
+    """A Zenoh publisher of JSON on ``key_expr`` with the QoS of ``delivery``."""
+    qos = delivery.value
+    return session.declare_publisher(
+        key_expr,
+        encoding=_JSON,
+        congestion_control=qos.congestion_control,
+        priority=qos.priority,
+        express=qos.express,
+        reliability=qos.reliability,
+    )
 
 
 def publish(session: zenoh.Session, key_expr: str, message: Message, delivery: Delivery) -> None:

@@ -14,6 +14,13 @@ Samples reach the queue from a Zenoh callback that only enqueues (it calls no Ze
 runs no handler): one thread wake-up less per sample than a channel drained by a thread of
 ours (``ChannelPump``), which at 100 Hz through several services is most of the latency budget.
 
+A subscription to a stream topic (``orthosis.wire.tick_batches.STREAM_OF_TOPIC``: sensors,
+features, learners, intent, oracle status, motor) is not a Zenoh subscriber of its own: the
+inbox subscribes once to every publisher's batches of that stream and hands each message of
+a batch that a subscription's key expression names to it, checked exactly as if it had
+arrived alone; messages of other devices are skipped unread. So one sample per stream and
+round reaches the service, whatever the number of devices.
+
 ``Inbox.mailbox`` makes a subscription that only ``offer`` feeds (no Zenoh subscriber): for
 replies to a query that must be handled differently from live samples of the same key.
 """
@@ -35,6 +42,8 @@ import zenoh
 from orthosis.errors import InvalidInputError
 from orthosis.wire import keys
 from orthosis.wire.messages import Message, decode
+from orthosis.wire.tick_batches import STREAM_OF_TOPIC, decode_batch
+from orthosis.wire.topic_schemas import TOPIC_SCHEMAS
 from orthosis_services.bus.entities import undeclare_quietly
 from orthosis_services.bus.errors import InputRejectedError
 from orthosis_services.bus.rejections import RejectionReporter, invalid_reason
@@ -45,6 +54,9 @@ logger = logging.getLogger(__name__)
 M = TypeVar("M", bound=Message)
 
 DEFAULT_MAX_PAYLOAD_BYTES = 1 << 20
+_KNOWN_TOPICS = tuple(TOPIC_SCHEMAS)
+# Keys routed once are remembered; a flood of made-up device ids must not grow the memory.
+_MAX_ROUTED_KEYS = 4096
 
 
 class Precedence(IntEnum):
@@ -78,10 +90,40 @@ def topic_of(key: str) -> str:
 
 @dataclass(frozen=True)
 class _Pending:
-    subscription: Subscription[Any]
+    subscription: Subscription[Any] | None  # None: a batch of a stream, routed when handled
     key: str
     payload: bytes
     received_ns: int
+
+
+@dataclass(frozen=True)
+class _StreamRoute:
+    """A subscription to stream topics: one device (or ``*``), the topics its key names."""
+
+    device: str
+    topics: frozenset[str]
+    subscription: Subscription[Any]
+
+
+def stream_of_subscription(key_expr: str) -> str | None:
+    """The stream whose batches carry what ``key_expr`` names, or None when it names no stream
+    topic; ``ValueError`` when it names stream topics and others, or several streams."""
+    parts = key_expr.split("/", 2)
+    if len(parts) != 3 or parts[0] != keys.ROOT or parts[1].startswith("@"):
+        return None
+    pattern = zenoh.KeyExpr(parts[2])
+    named = [topic for topic in _KNOWN_TOPICS if pattern.intersects(zenoh.KeyExpr(topic))]
+    streams = {STREAM_OF_TOPIC.get(topic) for topic in named}
+    if not named or streams == {None}:
+        return None
+    if len(streams) != 1:
+        raise ValueError(
+            f"{key_expr} names topics of several streams or stream and other topics: "
+            "subscribe to each separately"
+        )
+    stream = streams.pop()
+    assert stream is not None
+    return stream
 
 
 class Subscription(Generic[M]):
@@ -130,6 +172,9 @@ class Inbox:
         self._subscribers: list[zenoh.Subscriber[None]] = []
         self._overflow_lock = threading.Lock()
         self._overflow: dict[str, int] = {}
+        self._stream_routes: list[_StreamRoute] = []
+        self._routes_of_key: dict[str, list[Subscription[Any]]] = {}
+        self._streams: set[str] = set()
 
     def subscribe(
         self,
@@ -140,6 +185,10 @@ class Inbox:
     ) -> Subscription[M]:
         """Declare a subscriber on ``key_expr``; ``handler`` gets each valid ``schema`` message."""
         subscription = self.mailbox(key_expr, schema, handler, **options)
+        stream = stream_of_subscription(key_expr)
+        if stream is not None:
+            self._route_stream(stream, key_expr, subscription)
+            return subscription
 
         def sink(sample: zenoh.Sample) -> None:
             # Runs on a Zenoh thread: copy the bytes out and enqueue, nothing else.
@@ -162,6 +211,39 @@ class Inbox:
         replies to a query on ``key_expr``. They are validated and handled in the worker thread
         like samples, but by ``handler`` (a reply can be older than a sample handled since)."""
         return Subscription(self, key_expr, schema, handler, precedence, max_payload_bytes)
+
+    def _route_stream(self, stream: str, key_expr: str, subscription: Subscription[Any]) -> None:
+        device, _, pattern = key_expr.removeprefix(keys.ROOT + "/").partition("/")
+        topic_pattern = zenoh.KeyExpr(pattern)
+        topics = frozenset(
+            topic
+            for topic, of in STREAM_OF_TOPIC.items()
+            if of == stream and topic_pattern.intersects(zenoh.KeyExpr(topic))
+        )
+        self._stream_routes.append(_StreamRoute(device, topics, subscription))
+        self._routes_of_key.clear()
+        if stream in self._streams:
+            return
+        self._streams.add(stream)
+
+        def sink(sample: zenoh.Sample) -> None:
+            # Runs on a Zenoh thread: as for a single sample, copy and enqueue only.
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._enqueue(None, str(sample.key_expr), sample.payload.to_bytes())
+
+        self._subscribers.append(self._session.declare_subscriber(keys.batches(stream), sink))
+
+    def _subscriptions_of(self, key: str, device: str, topic: str) -> list[Subscription[Any]]:
+        routed = self._routes_of_key.get(key)
+        if routed is None:
+            routed = [
+                route.subscription
+                for route in self._stream_routes
+                if route.device in ("*", device) and topic in route.topics
+            ]
+            if len(self._routes_of_key) < _MAX_ROUTED_KEYS:
+                self._routes_of_key[key] = routed
+        return routed
 
     def dispatch(self, timeout_s: float, *, max_batch: int = 256) -> int:
         """Wait up to ``timeout_s`` for input, then handle what is queued (at most
@@ -192,10 +274,11 @@ class Inbox:
     def __exit__(self, *_exc: object) -> None:
         self.close()
 
-    def _enqueue(self, subscription: Subscription[Any], key: str, payload: bytes) -> None:
+    def _enqueue(self, subscription: Subscription[Any] | None, key: str, payload: bytes) -> None:
         pending = _Pending(subscription, key, payload, self._clock_ns())
+        precedence = Precedence.NORMAL if subscription is None else subscription.precedence
         try:
-            self._queue.put_nowait((subscription.precedence, next(self._order), pending))
+            self._queue.put_nowait((precedence, next(self._order), pending))
         except queue.Full:
             # Never block a Zenoh callback: it would stall Zenoh's reception for every key.
             with self._overflow_lock:
@@ -216,7 +299,27 @@ class Inbox:
             )
 
     def _handle(self, pending: _Pending) -> None:
-        subscription, key = pending.subscription, pending.key
+        if pending.subscription is None:
+            self._handle_batch(pending)
+        else:
+            self._handle_one(pending.subscription, pending)
+
+    def _handle_batch(self, pending: _Pending) -> None:
+        """Each message of a batch that a subscription names, as if it had arrived alone."""
+        try:
+            items = decode_batch(pending.payload)
+        except InvalidInputError as error:
+            self.rejections.reject(None, topic_of(pending.key), "malformed_batch", str(error))
+            return
+        for item in items:
+            key = f"{keys.ROOT}/{item.device}/{item.topic}"
+            for subscription in self._subscriptions_of(key, item.device, item.topic):
+                self._handle_one(
+                    subscription, _Pending(subscription, key, item.payload, pending.received_ns)
+                )
+
+    def _handle_one(self, subscription: Subscription[Any], pending: _Pending) -> None:
+        key = pending.key
         topic, device = topic_of(key), _device_or_none(key)
         reject = self.rejections.reject
         if len(pending.payload) > subscription.max_payload_bytes:

@@ -38,10 +38,12 @@ from orthosis.wire.messages import (
     PressureSample,
 )
 from orthosis_services.bus import (
+    BatchSink,
     Delivery,
     EventPublisher,
     Inbox,
     RejectionReporter,
+    StreamPublisher,
     TypedPublisher,
 )
 from orthosis_services.control_plane.auth import Principal
@@ -257,7 +259,8 @@ class CalibrationRun:
         reporter = RejectionReporter(SERVICE, EventPublisher(session))
         capture = SensorCapture()
         cues = TypedPublisher(session, keys.cue(device), Cue, Delivery.STATE)
-        labels = TypedPublisher(session, keys.label(device), LabelSample, Delivery.DATA_STREAM)
+        batches = BatchSink(session, f"{SERVICE}-calibration")
+        labels = StreamPublisher(session, batches, keys.label(device), LabelSample)
         motor = MotorHeartbeat(session, device, self.calibration_id, seq_start=self._motor_seq)
         finished = False
         try:
@@ -287,6 +290,7 @@ class CalibrationRun:
                 reporter.flush()
                 cues.close()
                 labels.close()
+                batches.close()
         name = f"calibration-{device}-{self.calibration_id}"
         return capture.recording(name, marks)
 
@@ -308,7 +312,7 @@ class CalibrationRun:
         reporter: RejectionReporter,
         capture: SensorCapture,
         cues: TypedPublisher[Cue],
-        labels: TypedPublisher[LabelSample],
+        labels: StreamPublisher[LabelSample],
         motor: MotorHeartbeat,
     ) -> list[CueMark]:
         """Cues and motor commands on time (from the first cue), recording meanwhile."""
@@ -344,7 +348,7 @@ class CalibrationRun:
         index: int,
         capture: SensorCapture,
         cues: TypedPublisher[Cue],
-        labels: TypedPublisher[LabelSample],
+        labels: StreamPublisher[LabelSample],
     ) -> CueMark:
         step = self.protocol.steps[index]
         sensor_ns = capture.sensor_time_now_ns()
@@ -352,6 +356,7 @@ class CalibrationRun:
         labels.put(
             LabelSample(device=self.device, seq=index, sensor_time_ns=sensor_ns, intent=step.label)
         )
+        labels.sink.flush()  # one label per cue: its batch goes now
         self._set(
             step=index + 1,
             cue=step.cue,

@@ -27,13 +27,13 @@ from orthosis.wire import keys
 from orthosis.wire.messages import Cue, LabelSample, Override
 from orthosis_services.bus import (
     AnySequence,
-    Delivery,
+    BatchSink,
     EventPublisher,
     Inbox,
     Presence,
     Received,
     RejectionReporter,
-    TypedPublisher,
+    StreamPublisher,
 )
 from orthosis_services.device_emulator.emulated_device import EmulatedDevice
 from orthosis_services.device_emulator.settings import EmulatorSettings
@@ -88,19 +88,20 @@ class DeviceEmulator:
             self._devices = devices
             inbox = Inbox(self._session, reporter, sequence=AnySequence())
             stack.callback(inbox.close)
+            batches = BatchSink(self._session, SERVICE)
+            stack.callback(batches.close)
             truths = []
             for emulated in devices:
                 self._listen(inbox, emulated)
-                truth = TypedPublisher(
-                    self._session, keys.simulation_truth(emulated.device), LabelSample,
-                    Delivery.DATA_STREAM,
-                )  # fmt: skip
+                truth = StreamPublisher(
+                    self._session, batches, keys.simulation_truth(emulated.device), LabelSample
+                )
                 stack.callback(truth.close)
                 truths.append(truth)
             stack.enter_context(self._cable_signals())
             stack.enter_context(Presence(self._session, SERVICE, settings.devices))
             logger.info("%s ready for devices %s", SERVICE, ", ".join(settings.devices))
-            self._run(stop, inbox, devices, truths, reporter)
+            self._run(stop, inbox, devices, truths, batches, reporter)
 
     def _listen(self, inbox: Inbox, emulated: EmulatedDevice) -> None:
         def press(received: Received[Override]) -> None:
@@ -119,7 +120,8 @@ class DeviceEmulator:
         stop: threading.Event,
         inbox: Inbox,
         devices: list[EmulatedDevice],
-        truths: list[TypedPublisher[LabelSample]],
+        truths: list[StreamPublisher[LabelSample]],
+        batches: BatchSink,
         reporter: RejectionReporter,
     ) -> None:
         reports = [_LogReport(emulated.device) for emulated in devices]
@@ -142,6 +144,7 @@ class DeviceEmulator:
                     )  # fmt: skip
                     emulated.port.flush()
                 tick += 1
+                batches.flush()
             reporter.flush()
 
     def _apply_cable(self) -> None:

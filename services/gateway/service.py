@@ -39,6 +39,7 @@ from orthosis_services.bus import (
     TypedPublisher,
     wait_for_presence,
 )
+from orthosis_services.bus.stream_publisher import BatchSink, StreamPublisher
 from orthosis_services.gateway.pacing import AsapPacer, LockstepGate, RealtimePacer
 from orthosis_services.gateway.settings import GatewaySettings
 from orthosis_services.gateway.simulated_source import CueFollowingSource
@@ -95,6 +96,7 @@ class SensorFeed:
         device: str,
         source: SensorSource,
         settings: GatewaySettings,
+        batches: BatchSink,
     ) -> None:
         self.device = device
         self.source = source
@@ -106,13 +108,13 @@ class SensorFeed:
             SERVICE, self._publish_event, min_interval_s=settings.event_interval_s
         )
         self._report = _Report(device, self.reporter, self._publish_event)
-        stream = Delivery.DATA_STREAM
-        self._emg = TypedPublisher(session, keys.sensor(device, Modality.EMG), EmgSample, stream)
-        self._scalars: dict[Modality, TypedPublisher[Any]] = {
-            modality: TypedPublisher(session, keys.sensor(device, modality), schema, stream)
+        self._batches = batches
+        self._emg = StreamPublisher(session, batches, keys.sensor(device, Modality.EMG), EmgSample)
+        self._scalars: dict[Modality, StreamPublisher[Any]] = {
+            modality: StreamPublisher(session, batches, keys.sensor(device, modality), schema)
             for modality, schema in self._SCALAR_SCHEMAS.items()
         }
-        self._labels = TypedPublisher(session, keys.label(device), LabelSample, stream)
+        self._labels = StreamPublisher(session, batches, keys.label(device), LabelSample)
         # The device's emergency button: rare, and it must arrive (docs/serial-protocol.md).
         self._button = TypedPublisher(session, keys.override(device), Override, Delivery.COMMAND)
         self._inbox: Inbox | None = None
@@ -176,6 +178,8 @@ class SensorFeed:
             self._publish(reading)
             last_time_ns = reading.sensor_time_ns
             if isinstance(reading, EmgReading):
+                # An EMG frame ends what the device sent at this time: send the batch.
+                self._batches.flush()
                 if self._cue_inbox is not None:
                     self._cue_inbox.dispatch(0.0)
                 self.reporter.flush()
@@ -183,6 +187,7 @@ class SensorFeed:
                     outcome = self._lockstep(self._gate.awaited_tick(reading.sensor_time_ns), stop)
                     if outcome != "running":
                         return outcome
+        self._batches.flush()
         if stop.is_set():
             return "stopped"
         text = f"{self.source.description} finished after {sum(self.counts.values())} samples"
@@ -273,9 +278,13 @@ class Gateway:
     def serve(self, stop: threading.Event) -> None:
         settings = self._settings
         with contextlib.ExitStack() as stack:
+            # One sink for every device's thread: what is ready when one flushes goes together.
+            batches = BatchSink(self._session, SERVICE)
+            stack.callback(batches.close)
             streamers = []
             for device in settings.devices:
-                streamer = SensorFeed(self._session, device, self._sources[device], settings)
+                source = self._sources[device]
+                streamer = SensorFeed(self._session, device, source, settings, batches)
                 stack.callback(streamer.close)
                 streamers.append(streamer)
             stack.enter_context(Presence(self._session, SERVICE, settings.devices))

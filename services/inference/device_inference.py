@@ -29,7 +29,6 @@ from orthosis_services.bus import InputRejectedError, Precedence, Received
 from orthosis_services.bus.acknowledgements import AcknowledgementPublisher
 from orthosis_services.bus.device_runner import DeviceContext
 from orthosis_services.bus.model_follower import Origin
-from orthosis_services.bus.publisher import Delivery, TypedPublisher
 from orthosis_services.bus.served_model import ModelDevice, is_newer_config
 from orthosis_services.inference.oracle_barrier import OracleBarrier, Verdict
 
@@ -69,12 +68,8 @@ class DeviceInference(ModelDevice):
         self.alignment: AlignmentModel | None = model.alignment
         self.barrier = barrier
         self.pending: deque[FeatureVector] = deque()
-        self._learners = TypedPublisher(
-            session, keys.learners(device), LearnerOutputs, Delivery.DATA_STREAM
-        )
-        self._intents = TypedPublisher(
-            session, keys.intent(device), IntentMessage, Delivery.CONTROL_STREAM
-        )
+        self._learners = context.stream_publisher(keys.learners(device), LearnerOutputs)
+        self._intents = context.stream_publisher(keys.intent(device), IntentMessage)
         self._acks = AcknowledgementPublisher(session, SERVICE, device)
         super().__init__(context, device, model)
         # Config and oracle status before features when input queues up: they apply from

@@ -34,11 +34,9 @@ from orthosis.wire.messages import (
     Override,
 )
 from orthosis_services.bus import (
-    Delivery,
     InputRejectedError,
     Precedence,
     Received,
-    TypedPublisher,
 )
 from orthosis_services.bus.device_runner import DeviceContext, serve_devices
 from orthosis_services.bus.model_follower import Origin
@@ -94,19 +92,15 @@ class DeviceBridge:
         *,
         query_model: bool,
     ) -> None:
-        session, inbox = context.session, context.inbox
+        inbox = context.inbox
         self.device = device
         self.safety = safety
         self.driver = driver
         self._reporter = context.reporter
         self._events = context.events(device)
         self._clock_ns = clock_ns
-        self._commands = TypedPublisher(
-            session, keys.motor_command(device), MotorCommandMessage, Delivery.CONTROL_STREAM
-        )
-        self._states = TypedPublisher(
-            session, keys.motor_state(device), MotorState, Delivery.DATA_STREAM
-        )
+        self._commands = context.stream_publisher(keys.motor_command(device), MotorCommandMessage)
+        self._states = context.stream_publisher(keys.motor_state(device), MotorState)
         self._state_seq = 0
         driver.hold()  # held until the first fresh intent
         urgent = Precedence.URGENT

@@ -61,9 +61,7 @@ class DeviceOracle(ModelDevice):
         # model document carries the tracker's state, so a snapshot restores it.
         self.tracker: ClassTracker | None = model.new_tracker()
         self._behind_reported: int | None = None
-        self._statuses = TypedPublisher(
-            session, keys.oracle_status(device), OracleStatus, Delivery.CONTROL_STREAM
-        )
+        self._statuses = context.stream_publisher(keys.oracle_status(device), OracleStatus)
         self._announcements = TypedPublisher(
             session, keys.model(device), ModelAnnouncement, Delivery.STATE
         )

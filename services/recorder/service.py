@@ -1,14 +1,17 @@
 """The recorder: everything of its devices off the bus and into MCAP files, never slowing
 anyone down.
 
-Per device one subscriber on ``keys.everything(device)`` (or one per ``key_expressions``
-filter); its pump thread only timestamps a sample (``log_time`` = wall-clock receive time)
-and puts it into a bounded queue without ever waiting — when the queue is full the sample is
-dropped and counted, so a slow disk costs the recording samples, never the control path its
-time. A writer thread of its own validates each payload against its topic's schema (unknown
-topics, malformed payloads and foreign devices are rejected, counted and reported, not
-written) and appends the wire bytes. On stop the subscribers go first, the queue is drained,
-and the file is finished (several files with rotation: see ``rotation``).
+The subscriptions (``RecorderSettings.subscriptions``: the services' batches of every stream
+and each device's other topics, or the ``key_expressions`` filter) only timestamp a sample
+in Zenoh's callback (``log_time`` = wall-clock receive time) and put it into a bounded queue
+without ever waiting — when the queue is full the sample is dropped and counted, so a slow
+disk costs the recording samples, never the control path its time. A writer thread of its
+own validates each payload against its topic's schema (unknown topics, malformed payloads
+and foreign devices are rejected, counted and reported, not written) and appends the wire
+bytes; a batch is split into its messages, each written on its device's channel as if it had
+arrived alone (messages of devices not recorded are skipped). On stop the subscribers go
+first, the queue is drained, and the file is finished (several files with rotation: see
+``rotation``).
 """
 
 from __future__ import annotations
@@ -27,9 +30,10 @@ import zenoh
 from orthosis.errors import InvalidInputError
 from orthosis.wire import keys
 from orthosis.wire.messages import Event, decode
+from orthosis.wire.tick_batches import decode_batch
 from orthosis.wire.topic_schemas import schema_of_topic
 from orthosis_services.bus import EventPublisher, Presence, RejectionReporter, topic_of
-from orthosis_services.bus.channel_pump import ChannelPump
+from orthosis_services.bus.entities import undeclare_quietly
 from orthosis_services.bus.rejections import invalid_reason
 from orthosis_services.recorder.recording_file import LIBRARY, RecorderError
 from orthosis_services.recorder.rotation import RotatingRecording
@@ -38,7 +42,7 @@ from orthosis_services.recorder.settings import RecorderSettings
 logger = logging.getLogger(__name__)
 
 SERVICE = "recorder"
-_CHANNEL_CAPACITY = 4096
+_BATCHES = f"{keys.ROOT}/{keys.BATCH_CHUNK}/"
 _DESCRIBED_SETTINGS = {
     "chunk_size_bytes", "flush_interval_s", "compression", "rotate_size_bytes",
     "rotate_duration_s", "queue_capacity", "key_expressions",
@@ -56,7 +60,7 @@ class _Sample:
 
 
 class _DropCounter:
-    """Samples the pumps could not queue, per key; taken (and reset) by the writer thread."""
+    """Samples the subscriptions could not queue, per key; taken (and reset) by the writer."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -93,6 +97,7 @@ class _Writer(threading.Thread):
         self._drops = drops
         self._reporter = reporter
         self._settings = settings
+        self._devices = frozenset(settings.devices)
         self._last_seq: dict[str, int] = {}
 
     def run(self) -> None:
@@ -128,7 +133,23 @@ class _Writer(threading.Thread):
         self._reporter.flush()
 
     def _record(self, sample: _Sample) -> None:
-        key, payload = sample.key, sample.payload
+        if sample.key.startswith(_BATCHES):
+            self._record_batch(sample)
+        else:
+            self._record_one(sample.key, sample.payload, sample.log_time_ns)
+
+    def _record_batch(self, sample: _Sample) -> None:
+        try:
+            items = decode_batch(sample.payload)
+        except InvalidInputError as error:
+            self._reject(sample.key, "malformed_batch", str(error))
+            return
+        for item in items:
+            if item.device in self._devices:
+                key = f"{keys.ROOT}/{item.device}/{item.topic}"
+                self._record_one(key, item.payload, sample.log_time_ns)
+
+    def _record_one(self, key: str, payload: bytes, log_time_ns: int) -> None:
         schema = schema_of_topic(topic_of(key))
         if schema is None:
             self._reject(key, "unknown_topic", f"no schema is known for key {key!r}")
@@ -158,9 +179,9 @@ class _Writer(threading.Thread):
             schema,
             message,
             payload,
-            log_time_ns=sample.log_time_ns,
+            log_time_ns=log_time_ns,
             # Sensor time where the message has one (config and override have none).
-            publish_time_ns=sample.log_time_ns if sensor_time_ns is None else sensor_time_ns,
+            publish_time_ns=log_time_ns if sensor_time_ns is None else sensor_time_ns,
             sequence=seq,
         )
 
@@ -228,8 +249,8 @@ class Recorder:
         try:
             with contextlib.ExitStack() as stack:
                 for key_expression in settings.subscriptions():
-                    pump = self._subscribe(key_expression, inbound, drops)
-                    stack.callback(pump.close)
+                    subscriber = self._subscribe(key_expression, inbound, drops)
+                    stack.callback(undeclare_quietly, subscriber)
                 stack.enter_context(Presence(self._session, SERVICE, settings.devices))
                 logger.info("recording %s to %s", ", ".join(settings.devices), path)
                 self._announce(publish_event, "recording_started", f"recording to {path}", {})
@@ -278,22 +299,21 @@ class Recorder:
 
     def _subscribe(
         self, key_expression: str, inbound: queue.Queue[_Sample | None], drops: _DropCounter
-    ) -> ChannelPump[zenoh.Sample]:
+    ) -> zenoh.Subscriber[None]:
         clock = self._wall_clock_ns
 
         def enqueue(sample: zenoh.Sample) -> None:
+            # Runs on a Zenoh thread: stamp and queue, never wait (a wait would stall Zenoh's
+            # reception of every key; a full queue drops and counts instead).
             if sample.kind != zenoh.SampleKind.PUT:
                 return
             key = str(sample.key_expr)
             try:
                 inbound.put_nowait(_Sample(key, sample.payload.to_bytes(), clock()))
             except queue.Full:
-                drops.add(key)  # never wait: a stalled pump would stall Zenoh's reception
+                drops.add(key)
 
-        subscriber = self._session.declare_subscriber(
-            key_expression, zenoh.handlers.FifoChannel(_CHANNEL_CAPACITY)
-        )
-        return ChannelPump(subscriber, enqueue, name=f"recorder pump {key_expression}")
+        return self._session.declare_subscriber(key_expression, enqueue)
 
     def _announce(
         self,

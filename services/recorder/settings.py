@@ -10,6 +10,8 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_settings import NoDecode, SettingsConfigDict
 
 from orthosis.wire import keys
+from orthosis.wire.tick_batches import STREAM_OF_TOPIC, STREAMS
+from orthosis.wire.topic_schemas import TOPIC_SCHEMAS
 from orthosis_services.bus.device_settings import split_comma_list
 from orthosis_services.bus.service_settings import (
     DeviceServiceSettings,
@@ -94,8 +96,15 @@ class RecorderSettings(DeviceServiceSettings):
         return value
 
     def subscriptions(self) -> list[str]:
-        """What to subscribe to: the filter, or everything of each device."""
-        return self.key_expressions or [keys.everything(d) for d in self.devices]
+        """What to subscribe to: the filter, or everything of each device — its streams in the
+        batches the services exchange (one sample per stream and round, whatever the number
+        of devices), every other known topic on its own key."""
+        if self.key_expressions:
+            return self.key_expressions
+        others = [topic for topic in TOPIC_SCHEMAS if topic not in STREAM_OF_TOPIC]
+        return [keys.batches(stream) for stream in STREAMS] + [
+            f"{keys.device_root(device)}/{topic}" for device in self.devices for topic in others
+        ]
 
     @model_validator(mode="after")
     def _one_destination(self) -> RecorderSettings:

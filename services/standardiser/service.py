@@ -31,12 +31,10 @@ from orthosis.wire.messages import (
     SensorMessage,
 )
 from orthosis_services.bus import (
-    Delivery,
     InputRejectedError,
     Received,
     SequenceGuard,
     SequenceViolation,
-    TypedPublisher,
 )
 from orthosis_services.bus.device_runner import DeviceContext, serve_devices
 from orthosis_services.bus.model_follower import Origin
@@ -77,9 +75,7 @@ class DeviceChannel:
         self.device = features.device
         self._reporter = context.reporter
         self._events = context.events(self.device)
-        self._publisher = TypedPublisher(
-            context.session, keys.features(self.device), FeatureVector, Delivery.DATA_STREAM
-        )
+        self._publisher = context.stream_publisher(keys.features(self.device), FeatureVector)
         follower = context.follow_model(self.device, self.on_model)
         for modality in features.modalities:
             context.inbox.subscribe(

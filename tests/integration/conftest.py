@@ -23,7 +23,8 @@ import zenoh
 
 from orthosis.errors import InvalidInputError
 from orthosis.wire import keys
-from orthosis.wire.messages import Message, decode
+from orthosis.wire.messages import Message, decode, encode
+from orthosis.wire.tick_batches import STREAM_OF_TOPIC, BatchItem, encode_batch
 from orthosis_services.bus import (
     BusSettings,
     PresenceTimeoutError,
@@ -43,6 +44,20 @@ def free_port() -> int:
         probe.bind(("127.0.0.1", 0))
         port: int = probe.getsockname()[1]
         return port
+
+
+def put_message(session: zenoh.Session, key: str, message: Message | bytes, **options: Any) -> None:
+    """Put ``message`` as the services take it: a stream topic's message (sensors, features,
+    intent... ``STREAM_OF_TOPIC``) in a batch of its own, as a service publishes it; any
+    other topic's on its key. ``options`` go to ``session.put`` (e.g. congestion control)."""
+    payload = message if isinstance(message, bytes) else encode(message)
+    device, _, topic = key.removeprefix(keys.ROOT + "/").partition("/")
+    stream = STREAM_OF_TOPIC.get(topic)
+    if stream is None:
+        session.put(key, payload, **options)
+    else:
+        batch = encode_batch([BatchItem(device, topic, payload)])
+        session.put(keys.batch(stream, "test"), batch, **options)
 
 
 def client_config(endpoint: str) -> zenoh.Config:

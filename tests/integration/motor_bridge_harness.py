@@ -18,13 +18,13 @@ from orthosis.wire.messages import (
     MotorState,
     encode,
 )
-from tests.integration.conftest import Collect, Collector, ServiceProcess, StartService
+from tests.integration.conftest import Collect, Collector, ServiceProcess, StartService, put_message
 
 RETRACT, EXTEND = MotorCommand.RETRACT_TENDON, MotorCommand.EXTEND_TENDON
 
 
 def put(session: zenoh.Session, key: str, message: Message | bytes) -> None:
-    session.put(key, message if isinstance(message, bytes) else encode(message))
+    put_message(session, key, message)
 
 
 class Bridge:

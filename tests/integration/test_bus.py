@@ -20,6 +20,7 @@ from orthosis.wire.messages import (
     Override,
     encode,
 )
+from orthosis.wire.tick_batches import BatchItem, encode_batch
 from orthosis_services import bus
 from tests.integration.conftest import Collector, client_config, free_port
 from tests.message_builders import intent_message
@@ -60,8 +61,12 @@ class InboxHarness:
         self.handler_threads = set[int]()
         self.refuse_once = {13}  # the handler refuses these seqs the first time only
         self.subscription = self.inbox.subscribe(keys.intent("d1"), IntentMessage, self.on_intent)
-        self.publisher = publisher_session.declare_publisher(keys.intent("d1"))
+        # Intents travel in batches (orthosis.wire.tick_batches), as the services send them.
+        self.publisher = publisher_session.declare_publisher(keys.batch("intent", "test"))
         wait_matched(self.publisher)
+
+    def put(self, payload: bytes) -> None:
+        self.publisher.put(encode_batch([BatchItem("d1", "intent", payload)]))
 
     def on_intent(self, received: bus.Received[IntentMessage]) -> None:
         self.handler_threads.add(threading.get_ident())
@@ -97,7 +102,7 @@ def harness(router_endpoint: str, session: zenoh.Session) -> Any:
 
 def test_inbox_hands_valid_messages_to_the_worker_thread(harness: InboxHarness) -> None:
     for seq in (1, 2, 3):
-        harness.publisher.put(encode(intent_message(seq)))
+        harness.put(encode(intent_message(seq)))
     harness.dispatch_until(lambda: len(harness.received) == 3)
     assert [r.message.seq for r in harness.received] == [1, 2, 3]
     assert harness.handler_threads == {threading.get_ident()}
@@ -112,7 +117,7 @@ def test_inbox_rejects_bad_input_and_keeps_going(harness: InboxHarness) -> None:
         encode(intent_message(2, device="d2")),
     ]
     for payload in [*bad, encode(intent_message(20))]:
-        harness.publisher.put(payload)
+        harness.put(payload)
     harness.dispatch_until(lambda: any(r.message.seq == 20 for r in harness.received))
     assert [r.message.seq for r in harness.received] == [20]
     counts = {key.reason: n for key, n in harness.reporter.counter.snapshot().items()}
@@ -123,7 +128,7 @@ def test_inbox_rejects_bad_input_and_keeps_going(harness: InboxHarness) -> None:
 
 def test_a_message_the_handler_refused_does_not_consume_its_seq(harness: InboxHarness) -> None:
     for seq in (12, 13, 13, 13, 12, 14):  # 13 is refused once, then resent twice
-        harness.publisher.put(encode(intent_message(seq)))
+        harness.put(encode(intent_message(seq)))
     harness.dispatch_until(lambda: any(r.message.seq == 14 for r in harness.received))
     assert [r.message.seq for r in harness.received] == [12, 13, 14]
     counts = {key.reason: n for key, n in harness.reporter.counter.snapshot().items()}
@@ -197,9 +202,10 @@ def test_typed_publisher_uses_the_delivery_class(
     raw = session.declare_subscriber(keys.motor_state("d1"), zenoh.handlers.FifoChannel(8))
     states: Collector[MotorState] = collect(keys.motor_state("d1"), MotorState)
     with zenoh.open(client_config(router_endpoint)) as other:
-        publisher = bus.TypedPublisher(
-            other, keys.motor_state("d1"), MotorState, bus.Delivery.DATA_STREAM
-        )
+        with pytest.raises(ValueError, match="stream topic"):
+            bus.TypedPublisher(other, keys.motor_state("d1"), MotorState, bus.Delivery.DATA_STREAM)
+        sink = bus.BatchSink(other, "test")
+        publisher = bus.StreamPublisher(other, sink, keys.motor_state("d1"), MotorState)
         with pytest.raises(TypeError, match="publishes MotorState"):
             publisher.put(intent_message(1))  # type: ignore[arg-type]  # the point of the test
         state = MotorState(

@@ -30,7 +30,6 @@ from orthosis.wire.messages import (
     MotorCommandMessage,
     MotorPositionSample,
     PressureSample,
-    encode,
 )
 from orthosis_services.bus import wait_for_presence
 from tests.integration.conftest import (
@@ -40,6 +39,7 @@ from tests.integration.conftest import (
     ServiceProcess,
     StartService,
     free_port,
+    put_message,
 )
 from tests.unit.serial_frames import serial_script
 
@@ -197,7 +197,7 @@ def play_motor_bridge(
             device="d1", seq=tick, sensor_time_ns=tick * 10 * MS,
             command=MotorCommand.EXTEND_TENDON, source="classifier", model_version=0,
         )  # fmt: skip
-        session.put(keys.motor_command("d1"), encode(command))
+        put_message(session, keys.motor_command("d1"), command)
 
 
 def test_lockstep_publishes_each_tick_after_the_previous_motor_command(

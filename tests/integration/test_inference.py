@@ -34,7 +34,7 @@ from orthosis.wire.messages import (
     OracleStatus,
     encode,
 )
-from tests.integration.conftest import Collect, Collector, StartService
+from tests.integration.conftest import Collect, Collector, StartService, put_message
 from tests.unit.stream_fixtures import SyntheticSubject
 
 SequencedT = TypeVar("SequencedT", IntentMessage, LearnerOutputs, OracleStatus)
@@ -98,7 +98,7 @@ def of_tick(collector: Collector[SequencedT], seq: int) -> SequencedT:
 
 
 def put(session: zenoh.Session, key: str, message: Message | bytes) -> None:
-    session.put(key, message if isinstance(message, bytes) else encode(message))
+    put_message(session, key, message)
 
 
 class Device:

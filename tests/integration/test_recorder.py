@@ -23,9 +23,10 @@ from mcap.summary import Summary
 from orthosis.intents import Intent, MotorCommand
 from orthosis.wire import keys
 from orthosis.wire.messages import Event, Message, decode, encode
+from orthosis.wire.tick_batches import BatchItem, encode_batch
 from orthosis.wire.topic_schemas import JSON_SCHEMA_DIALECT, TOPIC_SCHEMAS
 from orthosis_services.bus import topic_of
-from tests.integration.conftest import Collect, Collector, StartService
+from tests.integration.conftest import Collect, Collector, StartService, put_message
 from tests.mcap_doctor import assert_doctor_passes
 
 MS = 1_000_000
@@ -145,7 +146,7 @@ def interleaved(published: dict[str, list[Message]]) -> Iterator[tuple[str, Mess
 
 def put(session: zenoh.Session, key: str, payload: bytes) -> None:
     # BLOCK and one priority: nothing is lost and order is kept, so counts must match exactly.
-    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    put_message(session, key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 def read_recording(path: Path) -> tuple[Summary, list[tuple[str, Any]], dict[str, Metadata]]:
@@ -221,7 +222,9 @@ def test_a_session_of_two_devices_is_recorded_channel_by_channel(
     for key, payload in bad:
         put(session, key, payload)
     for device in devices:
-        put(session, f"{keys.device_root(device)}/no/such/topic", b"{}")
+        # Inside a batch, as every stream is recorded: the recorder names the unknown topic.
+        marker = encode_batch([BatchItem(device, "no/such/topic", b"{}")])
+        put(session, keys.batch("sensors", "test"), marker)
     for device in devices:
         wait_for_rejection(events[device], device, "no/such/topic", "unknown_topic")
     after_ns = time.time_ns()

@@ -34,7 +34,7 @@ from orthosis_services.gateway.pacing import RealtimePacer
 from orthosis_services.gateway.simulated_source import readings_of
 from orthosis_services.gateway.sources import EmgReading, LabelReading, Reading, ScalarReading
 from orthosis_services.recordings.sensor_readings import reading_message
-from tests.integration.conftest import Collect, Collector, StartService
+from tests.integration.conftest import Collect, Collector, StartService, put_message
 
 MS = 1_000_000
 BLOCK = zenoh.CongestionControl.BLOCK  # the test's own bursts must not be dropped
@@ -146,7 +146,7 @@ class SamplePublisher(Messages):
 
     def put(self, key: str, message: Message | bytes) -> None:
         payload = message if isinstance(message, bytes) else encode(message)
-        self.session.put(key, payload, congestion_control=BLOCK)
+        put_message(self.session, key, payload, congestion_control=BLOCK)
 
     def publish(self, readings: list[Reading]) -> None:
         for reading in readings:

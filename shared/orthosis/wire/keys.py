@@ -112,6 +112,22 @@ def everything(device: str) -> str:
     return f"{device_root(device)}/**"
 
 
+# Batches of a stream between the pipeline's services (``orthosis.wire.tick_batches``).
+# ``@batch`` is a verbatim chunk: only a key expression naming it matches it, so a monitor's
+# ``orthosis/**`` sees the per-device messages, never their batches.
+BATCH_CHUNK = "@batch"
+
+
+def batch(stream: str, publisher: str) -> str:
+    """Where ``publisher`` (a service) puts its batches of ``stream`` (e.g. "features")."""
+    return f"{ROOT}/{BATCH_CHUNK}/{stream}/{publisher}"
+
+
+def batches(stream: str) -> str:
+    """Every publisher's batches of ``stream``."""
+    return f"{ROOT}/{BATCH_CHUNK}/{stream}/*"
+
+
 ALL_DEVICES = f"{ROOT}/*"
 ALL_ALIVE = f"{ROOT}/*/alive/*"
 ALL_ACKNOWLEDGEMENTS = f"{ROOT}/*/ack"
