@@ -65,6 +65,8 @@ class Delivery(Enum):
     TELEMETRY = _QoS(zenoh.CongestionControl.DROP, zenoh.Priority.DATA_LOW, False)
     #: ack: lossless (the publisher waits), interactive priority, unbatched (someone waits).
     ACKNOWLEDGEMENT = _QoS(zenoh.CongestionControl.BLOCK, zenoh.Priority.INTERACTIVE_HIGH, True)
+    #: a stream's per-device copy, for monitors: lossy, below the batches the services use.
+    MONITOR_COPY = _QoS(zenoh.CongestionControl.DROP, zenoh.Priority.DATA, False)
 
 
 class TypedPublisher(Generic[M]):

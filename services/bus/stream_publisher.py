@@ -25,18 +25,13 @@ from orthosis_services.bus.publisher import Delivery, declare_typed_publisher
 
 M = TypeVar("M", bound=Message)
 
-# What the motor acts on (and the oracle status that gates each tick) travels first, alone
-# and in batches; the rest is data.
-_CONTROL_TOPICS = frozenset({"intent", "oracle/status", "motor/command"})
-_CONTROL_STREAMS = frozenset(STREAM_OF_TOPIC[topic] for topic in _CONTROL_TOPICS)
+# What the motor acts on (and the oracle status that gates each tick) travels first; the
+# per-device copies travel below every batch: a monitor must never crowd out the pipeline.
+_CONTROL_STREAMS = frozenset({"intent", "oracle", "motor"})
 
 
 def stream_delivery(stream: str) -> Delivery:
     return Delivery.CONTROL_STREAM if stream in _CONTROL_STREAMS else Delivery.DATA_STREAM
-
-
-def topic_delivery(topic: str) -> Delivery:
-    return Delivery.CONTROL_STREAM if topic in _CONTROL_TOPICS else Delivery.DATA_STREAM
 
 
 class BatchSink:
@@ -96,7 +91,7 @@ class StreamPublisher(Generic[M]):
         self._topic = topic
         self._stream = stream
         self._sink = sink
-        self._publisher = declare_typed_publisher(session, key_expr, topic_delivery(topic))
+        self._publisher = declare_typed_publisher(session, key_expr, Delivery.MONITOR_COPY)
 
     def put(self, message: M) -> None:
         if not isinstance(message, self.schema):

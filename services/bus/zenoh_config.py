@@ -111,4 +111,22 @@ def make_zenoh_config(settings: BusSettings) -> zenoh.Config:
     if settings.listen:
         config.insert_json5("listen/endpoints", json.dumps(settings.listen))
     config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+    if json.loads(config.get_json(_QUEUE_SIZES)) == _ZENOH_QUEUE_SIZES:  # a file's own win
+        config.insert_json5(_QUEUE_SIZES, json.dumps(_QUEUE_SIZES_OF_OURS))
     return config
+
+
+# Zenoh queues two batches per priority and drops a DROP message that finds both full for
+# 1 ms. An express message is a batch of its own, so three control messages put within a
+# millisecond while the transmit task waits for a core (a 2-core host running six services)
+# lost the third: an oracle status once, which stalls a lockstep replay. Deeper queues
+# absorb such bursts; a subscriber that is really too slow still makes them overflow.
+_QUEUE_SIZES = "transport/link/tx/queue/size"
+_ZENOH_QUEUE_SIZES = {
+    "control": 2, "real_time": 2, "interactive_high": 2, "interactive_low": 2,
+    "data_high": 2, "data": 2, "data_low": 2, "background": 2,
+}  # fmt: skip
+_QUEUE_SIZES_OF_OURS = {
+    "control": 2, "real_time": 16, "interactive_high": 8, "interactive_low": 4,
+    "data_high": 16, "data": 16, "data_low": 4, "background": 2,
+}  # fmt: skip

@@ -40,7 +40,13 @@ from orthosis_services.bus import (
     wait_for_presence,
 )
 from orthosis_services.bus.stream_publisher import BatchSink, StreamPublisher
-from orthosis_services.gateway.pacing import AsapPacer, LockstepGate, RealtimePacer
+from orthosis_services.gateway.pacing import (
+    AsapPacer,
+    LockstepGate,
+    RealtimePacer,
+    completed_tick,
+)
+from orthosis_services.gateway.round_flush import EachDeviceFlush, RoundFlush, TickFlush
 from orthosis_services.gateway.settings import GatewaySettings
 from orthosis_services.gateway.simulated_source import CueFollowingSource
 from orthosis_services.gateway.sources import (
@@ -55,6 +61,7 @@ from orthosis_services.gateway.sources import (
 logger = logging.getLogger(__name__)
 
 SERVICE = "gateway"
+_START_AHEAD_S = 0.05  # devices in step start this long after the threads are started
 Outcome = Literal["running", "finished", "stopped", "failed"]
 
 
@@ -97,6 +104,8 @@ class SensorFeed:
         source: SensorSource,
         settings: GatewaySettings,
         batches: BatchSink,
+        round_flush: TickFlush,
+        pacer_origin_s: float | None = None,
     ) -> None:
         self.device = device
         self.source = source
@@ -108,7 +117,7 @@ class SensorFeed:
             SERVICE, self._publish_event, min_interval_s=settings.event_interval_s
         )
         self._report = _Report(device, self.reporter, self._publish_event)
-        self._batches = batches
+        self._round = round_flush
         self._emg = StreamPublisher(session, batches, keys.sensor(device, Modality.EMG), EmgSample)
         self._scalars: dict[Modality, StreamPublisher[Any]] = {
             modality: StreamPublisher(session, batches, keys.sensor(device, modality), schema)
@@ -141,7 +150,7 @@ class SensorFeed:
                 lambda received: gate.seen(received.message.seq),
             )
         self._pacer = (
-            RealtimePacer(settings.speed)
+            RealtimePacer(settings.speed, origin_s=pacer_origin_s)
             if settings.pacing == "realtime" and not source.live
             else AsapPacer()
         )
@@ -172,14 +181,19 @@ class SensorFeed:
     def _stream(self, stop: threading.Event) -> Outcome:
         logger.info("%s: streaming %s", self.device, self.source.description)
         last_time_ns: int | None = None
+        last_tick: int | None = None
         for reading in self.source.readings(stop, self._report):
             if not self._pacer.wait_until_due(reading.sensor_time_ns, stop):
                 return "stopped"
             self._publish(reading)
             last_time_ns = reading.sensor_time_ns
             if isinstance(reading, EmgReading):
-                # An EMG frame ends what the device sent at this time: send the batch.
-                self._batches.flush()
+                tick = completed_tick(reading.sensor_time_ns)
+                if tick != last_tick:
+                    # This frame completes a tick: what the device sent for it may go. (A
+                    # frame within the tick waits for the next: the features need it then.)
+                    self._round.tick_done(self.device)
+                    last_tick = tick
                 if self._cue_inbox is not None:
                     self._cue_inbox.dispatch(0.0)
                 self.reporter.flush()
@@ -187,7 +201,7 @@ class SensorFeed:
                     outcome = self._lockstep(self._gate.awaited_tick(reading.sensor_time_ns), stop)
                     if outcome != "running":
                         return outcome
-        self._batches.flush()
+        self._round.finished(self.device)
         if stop.is_set():
             return "stopped"
         text = f"{self.source.description} finished after {sum(self.counts.values())} samples"
@@ -278,13 +292,22 @@ class Gateway:
     def serve(self, stop: threading.Event) -> None:
         settings = self._settings
         with contextlib.ExitStack() as stack:
-            # One sink for every device's thread: what is ready when one flushes goes together.
+            # One sink for every device's thread. Recordings and simulated subjects paced in
+            # real time run in step from one origin: one batch per tick for all of them.
             batches = BatchSink(self._session, SERVICE)
             stack.callback(batches.close)
+            sources = [self._sources[device] for device in settings.devices]
+            in_step = settings.pacing == "realtime" and not any(s.live for s in sources)
+            round_flush: TickFlush = (
+                RoundFlush(batches, settings.devices) if in_step else EachDeviceFlush(batches)
+            )
+            # A little ahead, so that every device's thread is running by then.
+            origin_s = time.monotonic() + _START_AHEAD_S if in_step else None
             streamers = []
-            for device in settings.devices:
-                source = self._sources[device]
-                streamer = SensorFeed(self._session, device, source, settings, batches)
+            for device, source in zip(settings.devices, sources, strict=True):
+                streamer = SensorFeed(
+                    self._session, device, source, settings, batches, round_flush, origin_s
+                )
                 stack.callback(streamer.close)
                 streamers.append(streamer)
             stack.enter_context(Presence(self._session, SERVICE, settings.devices))

@@ -217,7 +217,7 @@ def test_typed_publisher_uses_the_delivery_class(
         assert states.expect(lambda m: True, what="the state") == state
         sample = raw.recv()
         assert sample.congestion_control == zenoh.CongestionControl.DROP
-        assert sample.priority == zenoh.Priority.DATA_HIGH
+        assert sample.priority == zenoh.Priority.DATA  # the monitors' copy: below batches
         assert str(sample.encoding) == "application/json"
         publisher.close()
     raw.undeclare()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
