@@ -15,6 +15,7 @@ subscriber hop, the same for every stage.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import statistics
@@ -45,6 +46,7 @@ from orthosis.wire.messages import (
     SensorMessage,
     encode,
 )
+from orthosis.wire.tick_batches import STREAM_OF_TOPIC, BatchItem, decode_batch, encode_batch
 from orthosis_services.bus import BusSettings, make_zenoh_config, wait_for_presence
 from orthosis_services.recordings.mcap_recording import push_held_sample
 from tests.benchmarks.service_group import service_group
@@ -134,6 +136,7 @@ def main() -> int:
         help="Zenoh mode of the services: clients route every sample through the router; "
         "peers learn each other from it (gossip) and connect directly",
     )
+    parser.add_argument("--json", type=Path, metavar="PATH", help="also write the figures here")
     args = parser.parse_args()
 
     calibration = calibration_recording(args.seed, emg_kind="raw")
@@ -167,25 +170,31 @@ def main() -> int:
             wait_for_presence(
                 session, [keys.alive(DEVICE, name) for name in children], timeout_s=60
             )
+            # The batches the services exchange, as each next stage receives them (the
+            # per-device copies travel below them, for monitors).
             subscribers = []
-            for stage in STAGES:
-                table = arrivals[stage]
+            for stream in sorted({STREAM_OF_TOPIC[stage] for stage in STAGES}):
 
-                def on_sample(sample: zenoh.Sample, table: dict[int, int] = table) -> None:
+                def on_sample(sample: zenoh.Sample) -> None:
                     stamp = time.monotonic_ns()
-                    # Only the seq is needed: find it without a full parse on the hot path.
-                    text = sample.payload.to_bytes()
-                    start = text.index(b'"seq":') + 6
-                    end = text.index(b",", start)
-                    table.setdefault(int(text[start:end]), stamp)
+                    for item in decode_batch(sample.payload.to_bytes()):
+                        table = arrivals.get(item.topic)
+                        if table is None or item.device != DEVICE:
+                            continue
+                        # Only the seq is needed: find it without a full parse.
+                        start = item.payload.index(b'"seq":') + 6
+                        end = item.payload.index(b",", start)
+                        table.setdefault(int(item.payload[start:end]), stamp)
 
-                subscribers.append(
-                    session.declare_subscriber(f"orthosis/{DEVICE}/{stage}", on_sample)
-                )
-            publishers = {
-                key: session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
-                for key in {m[1] for m in messages}
-            }
+                subscribers.append(session.declare_subscriber(keys.batches(stream), on_sample))
+            # As the gateway sends them: a tick's samples in one batch, sent when its last
+            # (the tick-completing EMG sample) is due.
+            publisher = session.declare_publisher(
+                keys.batch("sensors", "benchmark"),
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA_HIGH,
+            )
+            pending: list[BatchItem] = []
             time.sleep(
                 0.5
             )  # let the declarations propagate before the first tick (not a sync point)
@@ -196,10 +205,11 @@ def main() -> int:
                     time.sleep(wait / 1e9 - 0.0002)
                 while time.monotonic_ns() < due:
                     pass
-                payload = encode(message)
+                pending.append(BatchItem(DEVICE, key.split("/", 2)[2], encode(message)))
                 if completes:
                     published[sensor_time // 10_000_000] = time.monotonic_ns()
-                publishers[key].put(payload)
+                    publisher.put(encode_batch(pending))
+                    pending.clear()
             deadline = time.monotonic() + 5
             while (
                 len(arrivals["motor/command"]) < len(published) * 0.99
@@ -208,8 +218,7 @@ def main() -> int:
                 time.sleep(0.05)
             for subscriber in subscribers:
                 subscriber.undeclare()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
-            for publisher in publishers.values():
-                publisher.undeclare()  # type: ignore[no-untyped-call]
+            publisher.undeclare()  # type: ignore[no-untyped-call]
     finally:
         codes = group.stop(10.0)
         router.close()  # type: ignore[no-untyped-call]
@@ -234,6 +243,19 @@ def main() -> int:
     print(percentile_line("one process (baseline)", baseline))
     ratio = statistics.median(end_to_end) / statistics.median(baseline)
     print(f"ratio of p50s, processes / one process: {ratio:.1f}x")
+    if args.json is not None:
+        p50, p99 = np.percentile(end_to_end, [50, 99])
+        figures = {
+            "p50_ms": round(float(p50) / 1000, 3),
+            "p99_ms": round(float(p99) / 1000, 3),
+            "max_ms": round(max(end_to_end) / 1000, 3),
+            "baseline_p50_ms": round(statistics.median(baseline) / 1000, 3),
+            "missing_commands": len(ticks) - len(end_to_end),
+            "ticks": len(ticks),
+            "mode": args.mode,
+            "load_average": round(os.getloadavg()[0], 2),
+        }
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
     return 0
 
 

@@ -14,6 +14,7 @@ all ticks got their classifier command and that they equal the offline commands.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import resource
@@ -31,6 +32,7 @@ from orthosis.model.model_file import save_model
 from orthosis.studies.evaluation import run_model
 from orthosis.wire import keys
 from orthosis.wire.messages import MotorCommandMessage, decode
+from orthosis.wire.tick_batches import decode_batch
 from orthosis_services.bus import BusSettings, make_zenoh_config, wait_for_presence
 from orthosis_services.recordings.dataset_import import import_source
 from orthosis_services.recordings.mcap_recording import load_mcap_recording
@@ -51,10 +53,16 @@ class LastCommand:
         self.last_s = 0.0
         self.done = threading.Event()
         self._last_tick = last_tick
-        self._subscriber = session.declare_subscriber(keys.motor_command(device), self._on)
+        self._device = device
+        # The batches the services exchange (the per-device copies are for monitors).
+        self._subscriber = session.declare_subscriber(keys.batches("motor"), self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
-        message = decode(MotorCommandMessage, sample.payload.to_bytes())
+        for item in decode_batch(sample.payload.to_bytes()):
+            if item.device == self._device and item.topic == "motor/command":
+                self._take(decode(MotorCommandMessage, item.payload))
+
+    def _take(self, message: MotorCommandMessage) -> None:
         if message.source == "classifier":
             now = time.monotonic()
             if self.first_s is None:
@@ -150,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=120.0, help="recording length (120)")
     parser.add_argument("--windows", type=int, nargs="+", default=[1, 8, 32])
     parser.add_argument("--mode", choices=["peer", "client"], default="peer")
+    parser.add_argument("--json", type=Path, metavar="PATH", help="also write the figures here")
     parser.add_argument(
         "--profile-replay", type=Path, metavar="PREFIX",
         help="run the replay under cProfile, writing PREFIX.<window>",
@@ -183,6 +192,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{duration_s / offline_s:.0f}x real time"
         )
         results: dict[int, float] = {}
+        runs: list[dict[str, object]] = []
         for run, window in enumerate(args.windows):
             elapsed, steady, commands, cpu = run_once(
                 state, recording, state / "model.json", window, ticks, args.mode, run,
@@ -200,12 +210,30 @@ def main(argv: list[str] | None = None) -> int:
                 f"{missing}, differing from offline {differ}; load average now "
                 f"{os.getloadavg()[0]:.2f}"
             )
+            runs.append({
+                "window": window, "realtime_factor": round(duration_s / steady, 2),
+                "realtime_factor_with_start_up": round(duration_s / elapsed, 2),
+                "missing": missing, "differing": differ,
+                "equal_to_offline": missing == 0 and differ == 0,
+                "cpu_ms_per_tick": {name: round(s / ticks * 1e3, 3) for name, s in cpu.items()},
+            })  # fmt: skip
             shares = ", ".join(f"{name} {s / ticks * 1e3:.2f}" for name, s in cpu.items())
             print(f"    CPU ms per tick during the replay: {shares}")
         baseline = results.get(1)
         if baseline is not None:
             for window, elapsed in results.items():
                 print(f"steady throughput, window {window} / window 1: {baseline / elapsed:.2f}x")
+        if args.json is not None:
+            best = max(runs, key=lambda run: float(str(run["realtime_factor"])))
+            figures = {
+                "realtime_factor": best["realtime_factor"],
+                "equal_to_offline": all(run["equal_to_offline"] for run in runs),
+                "window": best["window"],
+                "offline_realtime_factor": round(duration_s / offline_s, 1),
+                "ticks": ticks,
+                "runs": runs,
+            }
+            args.json.write_text(json.dumps(figures, indent=2) + "\n")
     return 0
 
 

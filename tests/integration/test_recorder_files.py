@@ -19,7 +19,7 @@ from orthosis.wire import keys
 from orthosis.wire.messages import EmgSample, Event, encode
 from orthosis_services.recordings.errors import DamagedRecordingError
 from orthosis_services.recordings.mcap_reader import read_mcap
-from tests.integration.conftest import Collector, StartService
+from tests.integration.conftest import Collector, StartService, put_message
 from tests.mcap_doctor import assert_doctor_passes
 
 DEVICE = "c1"
@@ -35,14 +35,19 @@ def emg(seq: int) -> bytes:
     )  # fmt: skip
 
 
-def publish_at_100_hz(session: zenoh.Session, first: int, count: int) -> None:
-    """A sensor's pace (the data's own rate, not a synchronisation)."""
+def publish_at_100_hz(session: zenoh.Session, first: int, count: int, *, batched: bool) -> None:
+    """A sensor's pace (the data's own rate, not a synchronisation); ``batched``: as the
+    services send streams (a recorder without a filter records those), else on the key."""
     start = time.monotonic()
     for seq in range(first, first + count):
         delay = start + (seq - first) * 0.01 - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        session.put(EMG_KEY, emg(seq), congestion_control=zenoh.CongestionControl.BLOCK)
+        block = zenoh.CongestionControl.BLOCK
+        if batched:
+            put_message(session, EMG_KEY, emg(seq), congestion_control=block)
+        else:
+            session.put(EMG_KEY, emg(seq), congestion_control=block)
 
 
 def wait_for_growth(path: Path, beyond_bytes: int, timeout_s: float = 20.0) -> None:
@@ -69,7 +74,7 @@ def test_a_killed_recorder_loses_at_most_the_loss_window_and_is_repaired(
         "--flush-interval-s", "0.5",
     )  # fmt: skip
     size_at_start = output.stat().st_size  # the header is flushed before anything arrives
-    publish_at_100_hz(session, 0, 300)
+    publish_at_100_hz(session, 0, 300, batched=True)
     wait_for_growth(output, size_at_start)  # at least one chunk reached the disk
     recorder.kill()
     published_last_ns = 299 * TICK_NS
@@ -105,9 +110,9 @@ def test_rotation_splits_a_session_into_finished_files_holding_every_message(
         "--rotate-duration-s", "0.4", "--flush-interval-s", "0.1",
         "--key-expression", f"{keys.device_root(DEVICE)}/sensors/**",
     )  # fmt: skip
-    publish_at_100_hz(session, 0, 150)
+    publish_at_100_hz(session, 0, 150, batched=False)
     wait_for_growth(output.with_name("long.part003.mcap"), 0)  # rotated twice by now
-    publish_at_100_hz(session, 150, 50)
+    publish_at_100_hz(session, 150, 50, batched=False)
     session.put(keys.intent(DEVICE), b"{}")  # outside the filter: never recorded
     # A marker the recorder rejects: once it reports it, it has handled everything before.
     session.put(f"{keys.device_root(DEVICE)}/sensors/marker", b"{}")
