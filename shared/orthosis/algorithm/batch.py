@@ -1,11 +1,11 @@
-"""The chunked, vectorised twin of ``streaming.DeviceStream`` for offline evaluation.
+"""The chunked, compiled twin of ``streaming.DeviceStream`` for offline evaluation.
 
-A chunk of ticks is processed as whole arrays: learner probabilities, a C-implemented moving
-median (bottleneck), entropies. The oracle's labels and the cumulative pool count then say
-exactly at which tick the next update happens; outputs up to that tick are final. The update
-changes only the learners that received samples, so only their rows of the rest of the chunk
-are recomputed before the scan continues — the result is identical, tick for tick, to the
-per-sample engine, with almost no work thrown away.
+A chunk of ticks goes through the learners, the moving median and the entropies as whole
+arrays (``batch_kernels``); one compiled scan then votes tick by tick and pools the oracle's
+labels up to the tick that fills the pool. The update changes only the learners that received
+samples, so only their rows are recomputed — over a short horizon first, doubling while no
+update comes, so that little work is thrown away at the next one. The result is identical,
+tick for tick, to the per-sample engine.
 """
 
 from __future__ import annotations
@@ -13,32 +13,22 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-import bottleneck as bn
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis.algorithm import linear_discriminant
+from orthosis.algorithm import batch_kernels, linear_discriminant
 from orthosis.algorithm.algorithm_config import AlgorithmConfig
-from orthosis.algorithm.ensemble import (
-    NO_LABEL,
-    Ensemble,
-    combine,
-    entropy,
-    learner_probabilities,
-    oracle_labels,
-    stack_coefficients,
-    threshold_intents,
-)
+from orthosis.algorithm.ensemble import Ensemble, stack_coefficients
 from orthosis.array_types import FloatArray
-from orthosis.intents import (
-    INITIAL_INTENT,
-    INITIAL_MOTOR_COMMAND,
-    N_CLASSES,
-    MotorCommand,
-    motor_commands,
-)
+from orthosis.errors import InvalidInputError
+from orthosis.intents import INITIAL_INTENT, INITIAL_MOTOR_COMMAND, N_CLASSES
 
 CHUNK_TICKS = 4096
+# Ticks computed ahead of the scan, at the start of a chunk and right after an update (for
+# the changed learners); the horizon doubles each time the scan reaches it without an
+# update. Work past the next update is thrown away for the learners it changes.
+CHUNK_HORIZON = 1024
+UPDATE_HORIZON = 256
 # A change of the ensemble decided outside the oracle (tracking-dssm's class means): after
 # tick ``[0]`` the ensemble becomes ``[1](ensemble)``, after any oracle update at that tick.
 EnsembleChange = tuple[int, Callable[[Ensemble], Ensemble]]
@@ -61,102 +51,158 @@ class StreamResult:
         return len(self.update_ticks)
 
 
-def moving_median(raw: FloatArray, window: int) -> FloatArray:
-    """Trailing median over the last ``window`` samples (fewer at the start), last axis."""
-    # bottleneck refuses a window longer than the data; with min_count=1 a shorter one is
-    # the same filter there.
-    span = min(window, raw.shape[-1])
-    result: FloatArray = bn.move_median(raw, window=span, axis=-1, min_count=1)
-    return result
-
-
 class _Run:
-    """Mutable state of one ``run_stream`` call."""
+    """Mutable state of one ``run_stream`` call: the learners in force, the chunk's work
+    arrays, the oracle's pool and the outputs."""
 
-    def __init__(self, ensemble: Ensemble, config: AlgorithmConfig, columns: FloatArray) -> None:
+    def __init__(
+        self, ensemble: Ensemble, config: AlgorithmConfig, columns: FloatArray, chunk: int
+    ) -> None:
+        eta = ensemble.size
+        settings = config.oracle
         self.config = config
         self.columns = columns  # (d, n)
-        self.window = config.median_window_samples
+        self.span = config.median_window_samples
+        self.prefix = self.span - 1  # raw Φ of the ticks before the chunk, for the median
         self.ensemble = ensemble
-        self.coefs = ensemble.coefficients(config.covariance_regularisation)
-        self.stacked = stack_coefficients(self.coefs, ensemble.subsets, columns.shape[0])
+        self._adopt_all(ensemble)
+        self.history = np.zeros((eta, N_CLASSES, self.prefix + chunk))  # raw Φ
+        self.filtered = np.empty((eta, N_CLASSES, chunk))
+        self.entropies = np.empty((eta, chunk))
+        self.best = np.empty((eta, chunk), dtype=np.int8)
+        self.exponentials = np.empty((N_CLASSES - 1, eta * chunk))  # the two non-top classes
+        self.logarithms = np.empty((N_CLASSES, eta * chunk))
+        self.base = self.prefix  # first history index that holds a tick of the stream
+        # The pool never exceeds pool_size − 1 before the tick that fills it adds ≤ η.
+        capacity = settings.pool_size + eta
+        self.pool_ticks = np.empty((eta, capacity), dtype=np.int64)
+        self.pool_labels = np.empty((eta, capacity), dtype=np.int64)
+        self.pool_counts = np.zeros(eta, dtype=np.int64)
+        self.state = np.array([int(INITIAL_INTENT), int(INITIAL_MOTOR_COMMAND), 0], np.int64)
+        self.settings = np.array(
+            [
+                settings.correction_entropy,
+                settings.confident_entropy,
+                settings.unconfident_entropy,
+                settings.pool_size,
+            ]
+        )
+        self.thresholds = np.array(config.thresholds.as_tuple())
         n = columns.shape[1]
         self.intents = np.empty(n, dtype=np.int8)
         self.commands = np.empty(n, dtype=np.int8)
         self.ensemble_out = np.empty((N_CLASSES, n))
-        self.entropies_out = np.empty((ensemble.size, n))
+        self.entropies_out = np.empty((eta, n))
         self.update_ticks: list[int] = []
-        self.intent = int(INITIAL_INTENT)
-        self.command = INITIAL_MOTOR_COMMAND
-        self.pooled = 0
-        self._empty_buffers()
 
-    def _empty_buffers(self) -> None:
-        self.buffer_ticks: list[list[NDArray[np.int64]]] = [[] for _ in range(self.ensemble.size)]
-        self.buffer_labels: list[list[NDArray[np.int64]]] = [[] for _ in range(self.ensemble.size)]
+    def _adopt_all(self, ensemble: Ensemble) -> None:
+        self.ensemble = ensemble
+        self.coefs = list(ensemble.coefficients(self.config.covariance_regularisation))
+        stacked = stack_coefficients(self.coefs, ensemble.subsets, self.columns.shape[0])
+        self.weights = stacked.weights  # (η, 3, d), owned by this run
+        self.intercepts = np.ascontiguousarray(stacked.intercepts[:, :, 0])  # (η, 3)
+        self.used = stacked.used
 
-    def emit(self, first: int, filtered: FloatArray, entropies: FloatArray) -> None:
-        """Final outputs for ticks first .. first + m from their filtered Φ̂ (η, 3, m)."""
-        combined = combine(filtered, entropies, self.config.oracle.correction_entropy)
-        intents = threshold_intents(combined, self.config.thresholds.as_tuple(), self.intent)
-        commands = motor_commands(intents, self.command)
-        ticks = slice(first, first + intents.shape[0])
-        self.intents[ticks] = intents
-        self.commands[ticks] = commands
-        self.ensemble_out[:, ticks] = combined
-        self.entropies_out[:, ticks] = entropies
-        self.intent = int(intents[-1])
-        self.command = MotorCommand(int(commands[-1]))
-
-    def scan_oracle(self, first: int, filtered: FloatArray, entropies: FloatArray) -> int:
-        """Buffer the oracle's samples from tick ``first`` on; return how many ticks were
-        consumed — up to and including the tick whose samples fill the pool, if any."""
-        settings = self.config.oracle
-        agreed, unconfident = oracle_labels(
-            filtered, entropies, settings.confident_entropy, settings.unconfident_entropy
+    def compute(self, start: int, lo: NDArray[np.int64], hi: NDArray[np.int64]) -> None:
+        """Raw Φ, filtered Φ̂ and entropies of learner i for chunk ticks lo[i] .. hi[i]."""
+        lengths = hi - lo
+        offsets = np.cumsum(lengths) - lengths
+        size = int(lengths.sum())
+        batch_kernels.shifted_scores(
+            self.weights, self.intercepts, self.used, self.columns, start, lo, hi, offsets,
+            self.exponentials, self.best,
+        )  # fmt: skip
+        values = self.exponentials[:, :size]
+        np.exp(values, out=values)
+        batch_kernels.normalise_and_filter(
+            self.exponentials, self.best, lo, hi, offsets, self.history, self.base,
+            self.prefix, self.span, self.filtered, self.logarithms,
+        )  # fmt: skip
+        values = self.logarithms[:, :size]
+        np.log(values, out=values)
+        batch_kernels.fill_entropies(
+            self.filtered, self.logarithms, lo, hi, offsets, self.entropies
         )
-        labelled = agreed != NO_LABEL
-        additions = np.where(labelled, unconfident.sum(axis=0), 0)
-        reached = np.flatnonzero(self.pooled + np.cumsum(additions) >= settings.pool_size)
-        used = int(reached[0]) + 1 if reached.size else agreed.shape[0]
-        for i in range(self.ensemble.size):
-            rows = np.flatnonzero(labelled[:used] & unconfident[i, :used])
-            self.buffer_ticks[i].append(rows + first)
-            self.buffer_labels[i].append(agreed[rows])
-        self.pooled += int(additions[:used].sum())
-        return used
+
+    def scan(self, start: int, position: int, limit: int) -> int:
+        """Outputs and oracle labels of chunk ticks position .. limit; returns ticks consumed."""
+        return int(
+            batch_kernels.scan_ticks(
+                self.filtered, self.entropies, position, limit, start, self.settings,
+                self.thresholds, self.config.adapt, self.state, self.pool_ticks,
+                self.pool_labels, self.pool_counts, self.intents, self.commands,
+                self.ensemble_out, self.entropies_out,
+            )
+        )  # fmt: skip
+
+    @property
+    def pool_full(self) -> bool:
+        return self.config.adapt and self.state[2] >= self.config.oracle.pool_size
 
     def update(self, tick: int) -> list[int]:
-        """Update every learner with its buffer; return the indices of learners that changed."""
+        """Update every learner with its pooled samples; return the learners that changed."""
         changed = []
         learners = list(self.ensemble.learners)
-        coefs = list(self.coefs)
         for i, subset in enumerate(self.ensemble.subsets):
-            if not any(part.size for part in self.buffer_ticks[i]):
+            count = int(self.pool_counts[i])
+            if not count:
                 continue
-            ticks = np.concatenate(self.buffer_ticks[i])
+            ticks = self.pool_ticks[i, :count]
             samples = self.columns[np.ix_(np.asarray(subset, dtype=np.int64), ticks)].T
-            labels = np.concatenate(self.buffer_labels[i])
+            labels = self.pool_labels[i, :count].copy()
             learners[i] = linear_discriminant.update(learners[i], samples, labels)
-            coefs[i] = linear_discriminant.coefficients(
+            coef = linear_discriminant.coefficients(
                 learners[i], self.config.covariance_regularisation
             )
+            self.coefs[i] = coef
+            # As stack_coefficients builds the row.
+            self.weights[i] = 0.0
+            self.weights[i][:, list(subset)] = coef.weights.T
+            self.intercepts[i] = coef.intercepts
             changed.append(i)
+        self.used = np.flatnonzero(self.weights.any(axis=(0, 1)))
         self.ensemble = Ensemble(subsets=self.ensemble.subsets, learners=tuple(learners))
-        self.coefs = tuple(coefs)
-        self.stacked = stack_coefficients(self.coefs, self.ensemble.subsets, self.columns.shape[0])
         self.update_ticks.append(tick)
-        self.pooled = 0
-        self._empty_buffers()
+        self.pool_counts[:] = 0
+        self.state[2] = 0
         return changed
 
     def replace(self, change: Callable[[Ensemble], Ensemble]) -> list[int]:
-        """Adopt ``change(ensemble)``, the oracle's buffers kept (as ``InferenceState.adopt``
+        """Adopt ``change(ensemble)``, the oracle's pool kept (as ``InferenceState.adopt``
         does); every learner counts as changed."""
-        self.ensemble = change(self.ensemble)
-        self.coefs = self.ensemble.coefficients(self.config.covariance_regularisation)
-        self.stacked = stack_coefficients(self.coefs, self.ensemble.subsets, self.columns.shape[0])
+        self._adopt_all(change(self.ensemble))
         return list(range(self.ensemble.size))
+
+    def run_chunk(self, start: int, stop: int, pending: list[EnsembleChange]) -> None:
+        """Ticks start .. stop, final; ``pending`` outside changes are applied and removed."""
+        length = stop - start
+        self.base = self.prefix - min(self.prefix, start)
+        # Chunk ticks of learner i below fresh[i] are computed with the learner in force.
+        fresh = np.zeros(self.ensemble.size, dtype=np.int64)
+        position = 0
+        horizon = CHUNK_HORIZON
+        while position < length:
+            limit = length
+            if pending and pending[0][0] < stop:
+                # Nothing past the next outside change is computed: it would be redone.
+                limit = max(position + 1, pending[0][0] - start + 1)
+            target = min(limit, position + horizon)
+            stale = fresh < target
+            if stale.any():
+                self.compute(start, np.where(stale, fresh, 0), np.where(stale, target, 0))
+                fresh[stale] = target
+            position += self.scan(start, position, min(limit, int(fresh.min())))
+            horizon *= 2
+            changed: list[int] = []
+            if self.pool_full:
+                changed = self.update(start + position - 1)
+            while pending and pending[0][0] <= start + position - 1:
+                changed = self.replace(pending.pop(0)[1])
+            if changed:
+                fresh[changed] = position
+                horizon = UPDATE_HORIZON
+        # The next chunk's median reads the last window − 1 raw Φ of this one.
+        self.history[:, :, : self.prefix] = self.history[:, :, length : length + self.prefix]
 
 
 def run_stream(
@@ -171,52 +217,17 @@ def run_stream(
 
     ``chunk_ticks`` changes only speed and memory, never the result (tests vary it).
     ``ensemble_changes`` (in tick order) apply as the per-sample engine applies them.
+    Features are finite (the standardiser's input is validated); a NaN would still give the
+    per-sample engine's result, as the median is ``np.median``'s, NaN included.
     """
+    if chunk_ticks < 1:
+        raise InvalidInputError(f"chunk_ticks must be at least 1, got {chunk_ticks}")
     pending = list(ensemble_changes)
     columns = np.ascontiguousarray(np.asarray(features, dtype=np.float64).T)  # (d, n)
     n = columns.shape[1]
-    run = _Run(ensemble, config, columns)
-    window = run.window
-    prefix = np.empty((ensemble.size, N_CLASSES, 0))  # raw Φ of the previous window-1 ticks
-    start = 0
-    while start < n:
-        stop = min(n, start + chunk_ticks)
-        if pending:
-            # A chunk ends at the next outside change, so a change never recomputes ticks.
-            stop = min(stop, max(start + 1, pending[0][0] + 1))
-        raw = learner_probabilities(run.stacked, columns[:, start:stop])
-        history = np.concatenate([prefix, raw], axis=2)  # raw Φ as the per-sample engine saw it
-        offset = prefix.shape[2]
-        filtered = moving_median(history, window)[:, :, offset:]
-        entropies = entropy(filtered)
-        position = 0
-        length = stop - start
-        while position < length:
-            limit = length
-            if pending and pending[0][0] < stop:
-                limit = max(position + 1, pending[0][0] - start + 1)
-            rest = slice(position, limit)
-            used = (
-                run.scan_oracle(start + position, filtered[:, :, rest], entropies[:, rest])
-                if config.adapt
-                else limit - position
-            )
-            done = slice(position, position + used)
-            run.emit(start + position, filtered[:, :, done], entropies[:, done])
-            position += used
-            changed: list[int] = []
-            if config.adapt and run.pooled >= config.oracle.pool_size:
-                changed = run.update(start + position - 1)
-            while pending and pending[0][0] <= start + position - 1:
-                changed = run.replace(pending.pop(0)[1])
-            if changed and position < length:
-                _recompute(run, changed, history, offset, position, start, stop)
-                filtered[changed, :, position:] = _recomputed_median(
-                    history[changed], offset + position, window
-                )
-                entropies[changed, position:] = entropy(filtered[changed, :, position:])
-        prefix = history[:, :, max(0, history.shape[2] - (window - 1)) :]
-        start = stop
+    run = _Run(ensemble, config, columns, max(1, min(chunk_ticks, n)))
+    for start in range(0, n, chunk_ticks):
+        run.run_chunk(start, min(n, start + chunk_ticks), pending)
     return StreamResult(
         intents=run.intents,
         commands=run.commands,
@@ -225,27 +236,3 @@ def run_stream(
         update_ticks=tuple(run.update_ticks),
         final_ensemble=run.ensemble,
     )
-
-
-def _recompute(
-    run: _Run,
-    changed: list[int],
-    history: FloatArray,
-    offset: int,
-    position: int,
-    start: int,
-    stop: int,
-) -> None:
-    """Overwrite the changed learners' raw Φ for the rest of the chunk with the new model's."""
-    history[changed, :, offset + position :] = learner_probabilities(
-        run.stacked.rows(changed), run.columns[:, start + position : stop]
-    )
-
-
-def _recomputed_median(rows: FloatArray, first: int, window: int) -> FloatArray:
-    """Moving median of ``rows`` (k, 3, t) from index ``first`` on, with its trailing window."""
-    low = max(0, first - (window - 1))
-    segment = rows[:, :, low:]
-    # A window cut at the start of the stream (low == 0 with fewer samples) is the same
-    # min_count=1 filter the whole-array call computes there.
-    return moving_median(segment, window)[:, :, first - low :]
