@@ -73,8 +73,11 @@ class _Run:
         self.exponentials = np.empty((N_CLASSES - 1, eta * chunk))  # the two non-top classes
         self.logarithms = np.empty((N_CLASSES, eta * chunk))
         self.base = self.prefix  # first history index that holds a tick of the stream
+        # Each series' sorted median window, kept between ranges (batch_kernels).
+        self.windows = np.empty((eta, N_CLASSES, 2, self.span + 2))
+        self.window_ticks = np.full(eta, -1, dtype=np.int64)
         # The pool never exceeds pool_size − 1 before the tick that fills it adds ≤ η.
-        capacity = settings.pool_size + eta
+        capacity = settings.pool_size + eta + 1  # + 1: the scan writes before it counts
         self.pool_ticks = np.empty((eta, capacity), dtype=np.int64)
         self.pool_labels = np.empty((eta, capacity), dtype=np.int64)
         self.pool_counts = np.zeros(eta, dtype=np.int64)
@@ -88,6 +91,12 @@ class _Run:
             ]
         )
         self.thresholds = np.array(config.thresholds.as_tuple())
+        self.lo = np.zeros(eta, dtype=np.int64)  # the ranges ``compute`` works on
+        self.hi = np.zeros(eta, dtype=np.int64)
+        self.offsets = np.zeros(eta, dtype=np.int64)
+        self.subset_rows = [
+            np.asarray(subset, dtype=np.int64)[:, None] for subset in ensemble.subsets
+        ]
         n = columns.shape[1]
         self.intents = np.empty(n, dtype=np.int8)
         self.commands = np.empty(n, dtype=np.int8)
@@ -103,11 +112,10 @@ class _Run:
         self.intercepts = np.ascontiguousarray(stacked.intercepts[:, :, 0])  # (η, 3)
         self.used = stacked.used
 
-    def compute(self, start: int, lo: NDArray[np.int64], hi: NDArray[np.int64]) -> None:
-        """Raw Φ, filtered Φ̂ and entropies of learner i for chunk ticks lo[i] .. hi[i]."""
-        lengths = hi - lo
-        offsets = np.cumsum(lengths) - lengths
-        size = int(lengths.sum())
+    def compute(self, start: int, size: int) -> None:
+        """Raw Φ, filtered Φ̂ and entropies of learner i for chunk ticks lo[i] .. hi[i]
+        (``plan_ranges``), ``size`` learner ticks in all."""
+        lo, hi, offsets = self.lo, self.hi, self.offsets
         batch_kernels.shifted_scores(
             self.weights, self.intercepts, self.used, self.columns, start, lo, hi, offsets,
             self.exponentials, self.best,
@@ -116,7 +124,8 @@ class _Run:
         np.exp(values, out=values)
         batch_kernels.normalise_and_filter(
             self.exponentials, self.best, lo, hi, offsets, self.history, self.base,
-            self.prefix, self.span, self.filtered, self.logarithms,
+            self.prefix, self.span, start, self.windows, self.window_ticks, self.filtered,
+            self.logarithms,
         )  # fmt: skip
         values = self.logarithms[:, :size]
         np.log(values, out=values)
@@ -148,7 +157,7 @@ class _Run:
             if not count:
                 continue
             ticks = self.pool_ticks[i, :count]
-            samples = self.columns[np.ix_(np.asarray(subset, dtype=np.int64), ticks)].T
+            samples = self.columns[self.subset_rows[i], ticks].T  # as np.ix_ would index
             labels = self.pool_labels[i, :count].copy()
             learners[i] = linear_discriminant.update(learners[i], samples, labels)
             coef = linear_discriminant.coefficients(
@@ -186,12 +195,12 @@ class _Run:
             if pending and pending[0][0] < stop:
                 # Nothing past the next outside change is computed: it would be redone.
                 limit = max(position + 1, pending[0][0] - start + 1)
-            target = min(limit, position + horizon)
-            stale = fresh < target
-            if stale.any():
-                self.compute(start, np.where(stale, fresh, 0), np.where(stale, target, 0))
-                fresh[stale] = target
-            position += self.scan(start, position, min(limit, int(fresh.min())))
+            size, ready = batch_kernels.plan_ranges(
+                fresh, min(limit, position + horizon), self.lo, self.hi, self.offsets
+            )
+            if size:
+                self.compute(start, size)
+            position += self.scan(start, position, min(limit, ready))
             horizon *= 2
             changed: list[int] = []
             if self.pool_full:

@@ -39,6 +39,34 @@ def _inlined(function: _Function) -> _Function:
 
 
 @_compiled
+def plan_ranges(
+    fresh: NDArray[np.int64],
+    target: int,
+    lo: NDArray[np.int64],
+    hi: NDArray[np.int64],
+    offsets: NDArray[np.int64],
+) -> tuple[int, int]:
+    """The ranges to compute so that every learner is fresh up to ``target``: learner i's
+    ticks ``fresh[i]`` .. ``target`` if it is behind (``fresh`` moves on), none otherwise, and
+    their buffer ``offsets``. Returns the buffer size and the ticks every learner is fresh to.
+    """
+    size = 0
+    lowest = fresh.max()
+    for i in range(fresh.shape[0]):
+        offsets[i] = size
+        if fresh[i] < target:
+            lo[i] = fresh[i]
+            hi[i] = target
+            size += target - fresh[i]
+            fresh[i] = target
+        else:
+            lo[i] = 0
+            hi[i] = 0
+        lowest = min(lowest, fresh[i])
+    return size, lowest
+
+
+@_compiled
 def shifted_scores(
     weights: FloatArray,
     intercepts: FloatArray,
@@ -84,21 +112,17 @@ def shifted_scores(
 @_inlined
 def _slide(source: FloatArray, target: FloatArray, span: int, old: float, new: float) -> None:
     """Sorted window ``source[1 : span + 1]`` (padded by −inf, +inf) with one ``old`` value
-    replaced by ``new``, sorted, into ``target``; branch-free, so the loop vectorises."""
-    up = new > old
-    for j in range(1, span + 1):
-        here = source[j]
-        after = source[j + 1]
-        before = source[j - 1]
-        # new > old: the values between old and new move down one place.
-        rising = here if here >= new else new
-        rising = after if after < new else rising
-        rising = here if here < old else rising
-        # new <= old: the values between new and old move up one place.
-        falling = new if before < new else before
-        falling = here if before >= old else falling
-        falling = here if here < new else falling
-        target[j] = rising if up else falling
+    replaced by ``new``, sorted, into ``target``: one pass without data-dependent branches
+    inside, so it vectorises (no NaN here; the values are ≥ +0)."""
+    if new > old:  # the values between old and new move down one place
+        for j in range(1, span + 1):
+            here = source[j]
+            target[j] = here if here < old else min(source[j + 1], max(here, new))
+    else:  # the values between new and old move up one place
+        for j in range(1, span + 1):
+            here = source[j]
+            before = source[j - 1]
+            target[j] = here if (here < new) | (before >= old) else max(before, new)
 
 
 @_compiled
@@ -150,35 +174,51 @@ def _moving_median_slow(
 
 @_compiled
 def _moving_median(
-    values: FloatArray, base: int, offset: int, lo: int, hi: int, span: int, out: FloatArray
-) -> None:
+    values: FloatArray,
+    base: int,
+    offset: int,
+    lo: int,
+    hi: int,
+    span: int,
+    out: FloatArray,
+    windows: FloatArray,
+    resume: bool,
+) -> bool:
     """``out[t]`` = median of ``values[max(base, offset + t − span + 1) .. offset + t]`` for t
-    in lo .. hi: the trailing window, shorter at the start of the stream."""
+    in lo .. hi: the trailing window, shorter at the start of the stream.
+
+    ``windows`` (2, span + 2) are the padded sorted windows the full-window path slides
+    between; ``resume``: ``windows[0]`` already holds tick lo − 1's. Returns whether it holds
+    tick hi − 1's on return (not after a NaN or a window that was never full).
+    """
     for index in range(max(base, offset + lo - span), offset + hi):
         if math.isnan(values[index]):
             _moving_median_slow(values, base, offset, lo, hi, span, out)
-            return
+            return False
     full = min(hi, max(lo, base + span - offset))  # from here on a full window slides
     if lo < full:
         _moving_median_slow(values, base, offset, lo, full, span, out)
     if full >= hi:
-        return
-    # Two padded sorted windows, each step writing the other (no copy, no view per tick).
-    one = np.empty(span + 2)
-    other = np.empty(span + 2)
-    one[0] = other[0] = -math.inf
-    one[span + 1] = other[span + 1] = math.inf
-    one[1 : span + 1] = np.sort(values[offset + full - span : offset + full])
+        return False
+    one = windows[0]
+    other = windows[1]
+    if not (resume and full == lo):
+        one[0] = other[0] = -math.inf
+        one[span + 1] = other[span + 1] = math.inf
+        one[1 : span + 1] = np.sort(values[offset + full - span : offset + full])
+    # Each step writes the other window: no copy, no view per tick.
     t = full
     while t < hi:
         _slide(one, other, span, values[offset + t - span], values[offset + t])
         out[t] = _median_sorted(other, span, 1)
         t += 1
         if t == hi:
+            one[:] = other
             break
         _slide(other, one, span, values[offset + t - span], values[offset + t])
         out[t] = _median_sorted(one, span, 1)
         t += 1
+    return True
 
 
 @_compiled
@@ -192,14 +232,24 @@ def normalise_and_filter(
     base: int,
     offset: int,
     span: int,
+    chunk_start: int,
+    windows: FloatArray,
+    window_ticks: NDArray[np.int64],
     filtered: FloatArray,
     log_arguments: FloatArray,
 ) -> None:
     """Raw Φ = exp / Σ exp into ``history`` (η, 3, offset + t), its moving median into
     ``filtered`` (η, 3, chunk), and for the entropy the filtered values into ``log_arguments``
     (3, buffer), with 1 (log 1 = 0, so the term is 0·Φ̂ as ``ensemble.entropy`` has it) where
-    a value is not > 0."""
+    a value is not > 0.
+
+    ``windows`` (η, 3, 2, span + 2) keep each series' sorted window between calls, valid for
+    the stream tick ``window_ticks[i]`` (−1: none): a range that goes on from there slides on
+    instead of sorting anew.
+    """
     for i in range(history.shape[0]):
+        if hi[i] <= lo[i]:
+            continue
         at = offsets[i] - lo[i]
         for t in range(lo[i], hi[i]):
             k = best[i, t]
@@ -214,11 +264,17 @@ def normalise_and_filter(
             history[i, 0, offset + t] = e0 / total
             history[i, 1, offset + t] = e1 / total
             history[i, 2, offset + t] = e2 / total
+        resume = window_ticks[i] == chunk_start + lo[i] - 1
+        kept = True
         for k in range(N_CLASSES):
-            _moving_median(history[i, k], base, offset, lo[i], hi[i], span, filtered[i, k])
+            kept &= _moving_median(
+                history[i, k], base, offset, lo[i], hi[i], span, filtered[i, k],
+                windows[i, k], resume,
+            )  # fmt: skip
             for t in range(lo[i], hi[i]):
                 value = filtered[i, k, t]
                 log_arguments[k, at + t] = value if value > 0 else 1.0
+        window_ticks[i] = chunk_start + hi[i] - 1 if kept else -1
 
 
 @_compiled
@@ -245,6 +301,68 @@ def _class_argmax(p0: float, p1: float, p2: float) -> int:
     """``ensemble.class_argmax`` of one probability vector, without branches."""
     first = (p0 >= p1) & (p0 >= p2)
     return 0 if first else (1 if p1 >= p2 else 2)
+
+
+SCAN_BLOCK = 256  # ticks summarised at once: the work past a full pool is thrown away
+
+
+@_inlined
+def _summarise(
+    filtered: FloatArray,
+    entropies: FloatArray,
+    first: int,
+    m: int,
+    first_tick: int,
+    settings: FloatArray,
+    thresholds: FloatArray,
+    adapt: bool,
+    ensemble_out: FloatArray,
+    decided: NDArray[np.int64],
+    agreed: NDArray[np.int64],
+    additions: NDArray[np.int64],
+) -> None:
+    """What chunk ticks first .. first + m give on their own, learner by learner in order (the
+    loops over t vectorise): the corrected ensemble Φ̄ into ``ensemble_out`` as
+    ``ensemble.combine`` computes it, the class that passes its threshold or ``NO_LABEL``
+    into ``decided``, and (``adapt``) the oracle's agreed label or ``NO_LABEL`` into
+    ``agreed`` with the number of unconfident learners into ``additions``."""
+    eta = filtered.shape[0]
+    correction, confident, unconfident = settings[0], settings[1], settings[2]
+    selected = np.zeros(m, dtype=np.int64)
+    for i in range(eta):
+        for t in range(m):
+            selected[t] += entropies[i, first + t] < correction
+    combined = np.zeros((N_CLASSES, m))
+    for i in range(eta):
+        for k in range(N_CLASSES):
+            for t in range(m):
+                take = (selected[t] == 0) | (entropies[i, first + t] < correction)
+                combined[k, t] = combined[k, t] + (filtered[i, k, first + t] if take else 0.0)
+    for t in range(m):
+        p0 = combined[0, t] / eta
+        p1 = combined[1, t] / eta
+        p2 = combined[2, t] / eta
+        ensemble_out[0, first_tick + first + t] = p0
+        ensemble_out[1, first_tick + first + t] = p1
+        ensemble_out[2, first_tick + first + t] = p2
+        c = _class_argmax(p0, p1, p2)
+        chosen = p0 if c == 0 else (p1 if c == 1 else p2)
+        decided[t] = c if chosen > thresholds[c] else NO_LABEL
+    if not adapt:
+        return
+    lowest = np.full(m, N_CLASSES, dtype=np.int64)
+    highest = np.full(m, -1, dtype=np.int64)
+    additions[:m] = 0
+    for i in range(eta):
+        for t in range(m):
+            u = first + t
+            vote = _class_argmax(filtered[i, 0, u], filtered[i, 1, u], filtered[i, 2, u])
+            sure = entropies[i, u] < confident
+            lowest[t] = min(lowest[t], vote if sure else N_CLASSES)
+            highest[t] = max(highest[t], vote if sure else -1)
+            additions[t] += entropies[i, u] > unconfident
+    for t in range(m):
+        agreed[t] = lowest[t] if (highest[t] >= 0) & (lowest[t] == highest[t]) else NO_LABEL
 
 
 @_compiled
@@ -274,72 +392,58 @@ def scan_ticks(
     (intent, command, pooled), updated in place; outputs at ``first_tick`` + t.
     """
     eta = filtered.shape[0]
-    correction, confident, unconfident = settings[0], settings[1], settings[2]
-    m = limit - position
-    # Per tick, learner by learner in order (the loops over t vectorise).
-    selected = np.zeros(m, dtype=np.int64)
-    for i in range(eta):
-        for t in range(m):
-            selected[t] += entropies[i, position + t] < correction
-    combined = np.zeros((N_CLASSES, m))
-    for i in range(eta):
-        for k in range(N_CLASSES):
-            for t in range(m):
-                e = entropies[i, position + t]
-                take = (selected[t] == 0) | (e < correction)
-                combined[k, t] = combined[k, t] + (filtered[i, k, position + t] if take else 0.0)
-    agreed = np.full(m, NO_LABEL, dtype=np.int64)
-    if adapt:
-        lowest = np.full(m, N_CLASSES, dtype=np.int64)
-        highest = np.full(m, -1, dtype=np.int64)
-        for i in range(eta):
-            for t in range(m):
-                u = position + t
-                vote = _class_argmax(filtered[i, 0, u], filtered[i, 1, u], filtered[i, 2, u])
-                sure = entropies[i, u] < confident
-                lowest[t] = min(lowest[t], vote if sure else N_CLASSES)
-                highest[t] = max(highest[t], vote if sure else -1)
-        for t in range(m):
-            if highest[t] >= 0 and lowest[t] == highest[t]:
-                agreed[t] = lowest[t]
+    unconfident, pool_size = settings[2], settings[3]
+    block = min(SCAN_BLOCK, max(1, limit - position))
+    decided = np.empty(block, dtype=np.int64)
+    agreed = np.empty(block, dtype=np.int64)
+    additions = np.empty(block, dtype=np.int64)
+    labelled = np.empty(limit - position, dtype=np.int64)  # chunk ticks the oracle labels
+    labels = np.empty(limit - position, dtype=np.int64)
+    n_labelled = 0
     intent, command, pooled = state[0], state[1], state[2]
-    consumed = m
-    for t in range(m):
-        tick = first_tick + position + t
-        p0 = combined[0, t] / eta
-        p1 = combined[1, t] / eta
-        p2 = combined[2, t] / eta
-        ensemble_out[0, tick] = p0
-        ensemble_out[1, tick] = p1
-        ensemble_out[2, tick] = p2
-        c = _class_argmax(p0, p1, p2)
-        if (p0 if c == 0 else (p1 if c == 1 else p2)) > thresholds[c]:
-            intent = c
-        if intent == 1:
-            command = 1
-        elif intent == 2:
-            command = 0
-        intents[tick] = intent
-        commands[tick] = command
-        label = agreed[t]
-        if label == NO_LABEL:
-            continue
-        for i in range(eta):
-            if entropies[i, position + t] > unconfident:
-                pool_ticks[i, pool_counts[i]] = tick
-                pool_labels[i, pool_counts[i]] = label
-                pool_counts[i] += 1
-                pooled += 1
-        if pooled >= settings[3]:
-            consumed = t + 1
-            break
+    end = limit
+    start = position
+    while start < end:
+        m = min(block, end - start)
+        _summarise(
+            filtered, entropies, start, m, first_tick, settings, thresholds, adapt,
+            ensemble_out, decided, agreed, additions,
+        )  # fmt: skip
+        for t in range(m):
+            tick = first_tick + start + t
+            if decided[t] != NO_LABEL:
+                intent = decided[t]
+            if intent == 1:
+                command = 1
+            elif intent == 2:
+                command = 0
+            intents[tick] = intent
+            commands[tick] = command
+            if adapt and agreed[t] != NO_LABEL:
+                labelled[n_labelled] = start + t
+                labels[n_labelled] = agreed[t]
+                n_labelled += 1
+                pooled += additions[t]
+                if pooled >= pool_size:
+                    end = start + t + 1
+                    break
+        start += m
+    # Each learner pools its unconfident ticks, in tick order.
     for i in range(eta):
-        for t in range(consumed):
-            entropies_out[i, first_tick + position + t] = entropies[i, position + t]
+        count = pool_counts[i]
+        for n in range(n_labelled):
+            u = labelled[n]
+            pool_ticks[i, count] = first_tick + u  # written always, kept if unconfident
+            pool_labels[i, count] = labels[n]
+            count += entropies[i, u] > unconfident
+        pool_counts[i] = count
+    for i in range(eta):
+        for u in range(position, end):
+            entropies_out[i, first_tick + u] = entropies[i, u]
     state[0] = intent
     state[1] = command
     state[2] = pooled
-    return consumed
+    return end - position
 
 
 def moving_median(values: FloatArray, span: int, first: int = 0) -> FloatArray:
@@ -348,6 +452,7 @@ def moving_median(values: FloatArray, span: int, first: int = 0) -> FloatArray:
     windows from ``first`` on still reach back before it (how the engine resumes)."""
     rows = np.ascontiguousarray(values, dtype=np.float64).reshape(-1, values.shape[-1])
     out = np.full(rows.shape, np.nan)
+    windows = np.empty((2, span + 2))
     for row, result in zip(rows, out, strict=True):
-        _moving_median(row, 0, 0, first, rows.shape[1], span, result)
+        _moving_median(row, 0, 0, first, rows.shape[1], span, result, windows, False)
     return out.reshape(values.shape)
