@@ -1,4 +1,5 @@
-"""The batch engine's compiled kernels against the numpy operations they replace."""
+"""The batch engine's compiled kernels against the numpy operations they replace, and the
+batch engine at the edges of its input."""
 
 from __future__ import annotations
 
@@ -8,7 +9,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
+from orthosis.algorithm.batch import run_stream
 from orthosis.algorithm.batch_kernels import moving_median
+from orthosis.algorithm.streaming import DeviceStream
+from orthosis.errors import InvalidInputError
+
+from .stream_fixtures import subject_and_ensemble
 
 
 def reference_median(values: np.ndarray, span: int) -> np.ndarray:
@@ -58,3 +65,29 @@ def test_even_window_is_the_mean_of_the_middle_two() -> None:
     a, b = 0.1, 0.7000000000000001
     values = np.array([[a, b]])
     assert moving_median(values, 2)[0, 1] == (a + b) / 2 == np.median(values)
+
+
+@pytest.mark.parametrize("adapt", [False, True])
+def test_a_nan_feature_gives_the_per_sample_engines_outputs(adapt: bool) -> None:
+    """Features are validated upstream; should a NaN pass, both engines still agree."""
+    rng = np.random.default_rng(3)
+    subject, ensemble = subject_and_ensemble(rng)
+    features, _ = subject.stream(rng, 400)
+    features[[7, 150, 151], 0] = np.nan
+    config = AlgorithmConfig(adapt=adapt, oracle=OracleSettings(pool_size=20))
+    batch = run_stream(ensemble, config, features, chunk_ticks=64)
+    stream = DeviceStream(ensemble, config)
+    outputs = [stream.step(row) for row in features]
+    np.testing.assert_array_equal([o.intent for o in outputs], batch.intents)
+    np.testing.assert_array_equal(np.stack([o.entropies for o in outputs], axis=1), batch.entropies)
+    np.testing.assert_array_equal(np.stack([o.ensemble for o in outputs], axis=1), batch.ensemble)
+    assert np.isnan(batch.entropies).any()
+    assert stream.oracle.oracle_updates == batch.oracle_updates
+
+
+def test_chunk_ticks_must_be_positive() -> None:
+    rng = np.random.default_rng(4)
+    subject, ensemble = subject_and_ensemble(rng)
+    features, _ = subject.stream(rng, 10)
+    with pytest.raises(InvalidInputError, match="chunk_ticks"):
+        run_stream(ensemble, AlgorithmConfig(), features, chunk_ticks=0)
