@@ -19,12 +19,12 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from orthosis.algorithm.ensemble import NO_LABEL
 from orthosis.array_types import FloatArray
 from orthosis.intents import N_CLASSES
 
 _LN3 = math.log(3.0)
 NOT_FINITE = N_CLASSES  # ``best`` code: the top score is ±inf or NaN, so Φ is NaN
-NO_LABEL = -1
 _Function = TypeVar("_Function", bound=Callable[..., Any])
 
 
