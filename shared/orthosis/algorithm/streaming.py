@@ -56,6 +56,22 @@ class TickOutput:
     command: MotorCommand
 
 
+def trailing_median(window: FloatArray) -> FloatArray:
+    """``np.median(window, axis=-1)``, bit for bit, at a fraction of its cost on one tick's
+    small window (np.median's generic machinery was a sixth of live inference): the middle
+    of the sorted window, or for an even length the mean of the two middle values computed
+    as np.median does, ``(a + b) / 2``; NaN wherever the window holds one."""
+    n = window.shape[-1]
+    ordered = np.sort(window, axis=-1)
+    half = n // 2
+    if n % 2:
+        median: FloatArray = ordered[..., half]
+    else:
+        median = (ordered[..., half - 1] + ordered[..., half]) / 2
+    # np.sort puts NaN last, where np.median would answer NaN.
+    return np.where(np.isnan(ordered[..., -1]), np.nan, median)
+
+
 class InferenceState:
     """Median-filter history and hold-previous state of one device's ensemble."""
 
@@ -87,7 +103,7 @@ class InferenceState:
         self.history[:, :, self.position] = raw[:, :, 0]
         self.position = (self.position + 1) % self.window
         self.filled = min(self.filled + 1, self.window)
-        filtered = np.median(self.history[:, :, : self.filled], axis=2)[:, :, None]
+        filtered = trailing_median(self.history[:, :, : self.filled])[:, :, None]
         entropies = entropy(filtered)
         ensemble = combine(filtered, entropies, config.oracle.correction_entropy)
         intent = Intent(
