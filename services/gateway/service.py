@@ -5,10 +5,11 @@ has them — paced as configured; the end of a finite source is announced as an 
 from __future__ import annotations
 
 import contextlib
+import heapq
 import logging
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any, Literal
 
 import zenoh
@@ -61,7 +62,6 @@ from orthosis_services.gateway.sources import (
 logger = logging.getLogger(__name__)
 
 SERVICE = "gateway"
-_START_AHEAD_S = 0.05  # devices in step start this long after the threads are started
 Outcome = Literal["running", "finished", "stopped", "failed"]
 
 
@@ -105,7 +105,6 @@ class SensorFeed:
         settings: GatewaySettings,
         batches: BatchSink,
         round_flush: TickFlush,
-        pacer_origin_s: float | None = None,
     ) -> None:
         self.device = device
         self.source = source
@@ -116,8 +115,10 @@ class SensorFeed:
         self.reporter = RejectionReporter(
             SERVICE, self._publish_event, min_interval_s=settings.event_interval_s
         )
-        self._report = _Report(device, self.reporter, self._publish_event)
+        self.report = _Report(device, self.reporter, self._publish_event)
         self._round = round_flush
+        self._last_time_ns: int | None = None
+        self._last_tick: int | None = None
         self._emg = StreamPublisher(session, batches, keys.sensor(device, Modality.EMG), EmgSample)
         self._scalars: dict[Modality, StreamPublisher[Any]] = {
             modality: StreamPublisher(session, batches, keys.sensor(device, modality), schema)
@@ -150,7 +151,7 @@ class SensorFeed:
                 lambda received: gate.seen(received.message.seq),
             )
         self._pacer = (
-            RealtimePacer(settings.speed, origin_s=pacer_origin_s)
+            RealtimePacer(settings.speed)
             if settings.pacing == "realtime" and not source.live
             else AsapPacer()
         )
@@ -167,50 +168,70 @@ class SensorFeed:
             publisher.close()
 
     def run(self, stop: threading.Event) -> None:
+        """The body of the device's own thread: its source, paced by its own pacer."""
         try:
-            self.outcome = self._stream(stop)
+            self.begin()
+            for reading in self.source.readings(stop, self.report):
+                if not self._pacer.wait_until_due(reading.sensor_time_ns, stop):
+                    self.outcome = "stopped"
+                    break
+                self.outcome = self.take(reading, stop)
+                if self.outcome != "running":
+                    break
+            else:
+                self.outcome = self.end(stop)
         except Exception as error:
-            # A source that breaks (a port unplugged mid-read) stops this device only.
-            logger.exception("%s: source %s failed", self.device, self.source.description)
-            self._publish_event(
-                _event(self.device, "source_failed", "error", f"{self.source.description}: {error}")
-            )
-            self.outcome = "failed"
+            self.fail(error)
+        self.finish()
+
+    def finish(self) -> None:
+        """Nothing more comes from this device."""
+        self._round.finished(self.device)
         self.reporter.flush()
 
-    def _stream(self, stop: threading.Event) -> Outcome:
+    def begin(self) -> None:
         logger.info("%s: streaming %s", self.device, self.source.description)
-        last_time_ns: int | None = None
-        last_tick: int | None = None
-        for reading in self.source.readings(stop, self._report):
-            if not self._pacer.wait_until_due(reading.sensor_time_ns, stop):
-                return "stopped"
-            self._publish(reading)
-            last_time_ns = reading.sensor_time_ns
-            if isinstance(reading, EmgReading):
-                tick = completed_tick(reading.sensor_time_ns)
-                if tick != last_tick:
-                    # This frame completes a tick: what the device sent for it may go. (A
-                    # frame within the tick waits for the next: the features need it then.)
-                    self._round.tick_done(self.device)
-                    last_tick = tick
-                if self._cue_inbox is not None:
-                    self._cue_inbox.dispatch(0.0)
-                self.reporter.flush()
-                if self._gate is not None and self._gate.needs_wait(reading.sensor_time_ns):
-                    outcome = self._lockstep(self._gate.awaited_tick(reading.sensor_time_ns), stop)
-                    if outcome != "running":
-                        return outcome
-        self._round.finished(self.device)
+        self._last_time_ns = None
+        self._last_tick = None
+
+    def take(self, reading: DeviceReading, stop: threading.Event) -> Outcome:
+        """Publish one reading that is due; "running" unless the lockstep replay ended."""
+        self._publish(reading)
+        self._last_time_ns = reading.sensor_time_ns
+        if not isinstance(reading, EmgReading):
+            return "running"
+        tick = completed_tick(reading.sensor_time_ns)
+        if tick != self._last_tick:
+            # This frame completes a tick: what the device sent for it may go. (A frame
+            # within the tick waits for the next: the features need it only then.)
+            self._round.tick_done(self.device)
+            self._last_tick = tick
+        if self._cue_inbox is not None:
+            self._cue_inbox.dispatch(0.0)
+        self.reporter.flush()
+        if self._gate is not None and self._gate.needs_wait(reading.sensor_time_ns):
+            return self._lockstep(self._gate.awaited_tick(reading.sensor_time_ns), stop)
+        return "running"
+
+    def end(self, stop: threading.Event) -> Outcome:
+        """The source has no more readings."""
         if stop.is_set():
             return "stopped"
         text = f"{self.source.description} finished after {sum(self.counts.values())} samples"
         logger.info("%s: %s", self.device, text)
         self._publish_event(
             _event(self.device, "source_finished", "info", text, samples=dict(self.counts),
-                   last_sensor_time_ns=last_time_ns)
+                   last_sensor_time_ns=self._last_time_ns)
         )  # fmt: skip
         return "finished"
+
+    def fail(self, error: Exception) -> None:
+        # A source that breaks (a port unplugged mid-read) stops this device only.
+        logger.exception("%s: source %s failed", self.device, self.source.description)
+        self._publish_event(
+            _event(self.device, "source_failed", "error", f"{self.source.description}: {error}")
+        )
+        self.outcome = "failed"
 
     def _lockstep(self, tick: int, stop: threading.Event) -> Outcome:
         assert self._gate is not None
@@ -273,6 +294,37 @@ def _scalar_message(device: str, seq: int, reading: ScalarReading) -> SensorMess
     return PressureSample(**common, pressure_n=reading.value)
 
 
+def stream_in_step(feeds: list[SensorFeed], pacer: RealtimePacer, stop: threading.Event) -> None:
+    """Every feed's readings in one thread, merged in sensor-time order and paced by one
+    pacer: devices whose sources start together stay in step, tick for tick. A source that
+    ends or fails ends its own device only."""
+
+    def readings(index: int, feed: SensorFeed) -> Iterator[tuple[int, int, int, DeviceReading]]:
+        try:
+            feed.begin()
+            for number, reading in enumerate(feed.source.readings(stop, feed.report)):
+                yield reading.sensor_time_ns, index, number, reading
+            if feed.outcome == "running":
+                feed.outcome = feed.end(stop)
+        except Exception as error:
+            feed.fail(error)
+        feed.finish()
+
+    for _time_ns, index, _number, reading in heapq.merge(
+        *(readings(index, feed) for index, feed in enumerate(feeds))
+    ):
+        feed = feeds[index]
+        if feed.outcome != "running":
+            continue
+        if not pacer.wait_until_due(reading.sensor_time_ns, stop):
+            break
+        feed.outcome = feed.take(reading, stop)
+    for feed in feeds:
+        if feed.outcome == "running":
+            feed.outcome = "stopped"
+            feed.finish()
+
+
 class Gateway:
     """The service. Receives an open session and one source per device."""
 
@@ -292,8 +344,8 @@ class Gateway:
     def serve(self, stop: threading.Event) -> None:
         settings = self._settings
         with contextlib.ExitStack() as stack:
-            # One sink for every device's thread. Recordings and simulated subjects paced in
-            # real time run in step from one origin: one batch per tick for all of them.
+            # One sink for every device. Recordings and simulated subjects paced in real time
+            # run in step, in one thread: one batch and one wake-up per tick for all of them.
             batches = BatchSink(self._session, SERVICE)
             stack.callback(batches.close)
             sources = [self._sources[device] for device in settings.devices]
@@ -301,28 +353,27 @@ class Gateway:
             round_flush: TickFlush = (
                 RoundFlush(batches, settings.devices) if in_step else EachDeviceFlush(batches)
             )
-            # A little ahead, so that every device's thread is running by then.
-            origin_s = time.monotonic() + _START_AHEAD_S if in_step else None
             streamers = []
             for device, source in zip(settings.devices, sources, strict=True):
-                streamer = SensorFeed(
-                    self._session, device, source, settings, batches, round_flush, origin_s
-                )
+                streamer = SensorFeed(self._session, device, source, settings, batches, round_flush)
                 stack.callback(streamer.close)
                 streamers.append(streamer)
             stack.enter_context(Presence(self._session, SERVICE, settings.devices))
             logger.info("%s ready for devices %s", SERVICE, ", ".join(settings.devices))
             if not self._await_services(stop):
                 return
-            threads = [
-                threading.Thread(target=s.run, args=(stop,), name=f"gateway {s.device}")
-                for s in streamers
-            ]
-            for thread in threads:
-                thread.start()
-            for thread in threads:  # each one returns soon after ``stop`` is set
-                while thread.is_alive():
-                    thread.join(0.1)
+            if in_step:
+                stream_in_step(streamers, RealtimePacer(settings.speed), stop)
+            else:
+                threads = [
+                    threading.Thread(target=s.run, args=(stop,), name=f"gateway {s.device}")
+                    for s in streamers
+                ]
+                for thread in threads:
+                    thread.start()
+                for thread in threads:  # each one returns soon after ``stop`` is set
+                    while thread.is_alive():
+                        thread.join(0.1)
             failed = [s.device for s in streamers if s.outcome == "failed"]
             if settings.linger and not stop.is_set():
                 logger.info("sources ended; lingering until stopped")
