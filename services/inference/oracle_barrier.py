@@ -40,7 +40,11 @@ class OracleBarrier:
     _waiting_since_ns: int | None = None
     _silent: bool = False
     _warned: bool = False
+    _last_warning_ns: int | None = None
     timeouts: int = 0
+    # An oracle late again and again (a host out of CPU) must not become a storm of events:
+    # a warning at most this often, its ``timeouts`` counting those in between.
+    warn_interval_ns: int = 1_000_000_000
 
     def processed(self, seq: int) -> None:
         """Tick ``seq`` was processed; the next one waits for its status."""
@@ -71,9 +75,11 @@ class OracleBarrier:
             self.timeouts += 1
             self._waiting_since_ns = None
             self._silent = missing == "status"
-            return Verdict(True, self._warn(missing, waited_ns), fetch_model=missing == "model")
+            events = self._warn(missing, waited_ns, now_ns)
+            return Verdict(True, events, fetch_model=missing == "model")
         if self.wait_ns is None and waited_ns >= self.warn_after_ns:
-            return Verdict(False, self._warn(missing, waited_ns), fetch_model=missing == "model")
+            events = self._warn(missing, waited_ns, now_ns)
+            return Verdict(False, events, fetch_model=missing == "model")
         return Verdict(False)
 
     def deadline_ns(self) -> int | None:
@@ -84,10 +90,16 @@ class OracleBarrier:
             return self._waiting_since_ns + self.wait_ns
         return None if self._warned else self._waiting_since_ns + self.warn_after_ns
 
-    def _warn(self, missing: str, waited_ns: int) -> tuple[Notice, ...]:
+    def _warn(self, missing: str, waited_ns: int, now_ns: int) -> tuple[Notice, ...]:
         if self._warned:
             return ()
+        recently = self._last_warning_ns is not None and (
+            now_ns - self._last_warning_ns < self.warn_interval_ns
+        )
+        if recently:
+            return ()
         self._warned = True
+        self._last_warning_ns = now_ns
         what = (
             f"the oracle's status of tick {self._awaited_seq}"
             if missing == "status"

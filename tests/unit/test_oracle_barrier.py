@@ -59,3 +59,22 @@ def test_barrier_asks_for_a_missing_model_and_lockstep_never_gives_up() -> None:
     static = OracleBarrier(enabled=False, wait_ns=None, warn_after_ns=0)
     static.processed(0)
     assert static.check(0, 0).proceed
+
+
+def test_an_oracle_late_again_and_again_is_warned_of_at_most_once_a_second() -> None:
+    barrier = OracleBarrier(enabled=True, wait_ns=5 * MS, warn_after_ns=1_000 * MS)
+    kinds: list[str] = []
+    now = 0
+    for seq in range(0, 80, 2):  # every other tick's status comes too late: 40 over 2 s
+        barrier.processed(seq)
+        barrier.check(now, 0)
+        kinds += [e.kind for e in barrier.check(now + 5 * MS, 0).events]  # runs out
+        barrier.status(seq, 0)
+        barrier.processed(seq + 1)
+        barrier.check(now + 10 * MS, 0)
+        barrier.status(seq + 1, 0)  # in time
+        kinds += [e.kind for e in barrier.check(now + 11 * MS, 0).events]
+        now += 50 * MS
+    # Warned at 0 s and at 1 s, each followed by its resumption; not 40 of each.
+    assert kinds == ["oracle_wait_timeout", "oracle_resumed"] * 2
+    assert barrier.timeouts == 40
