@@ -1,9 +1,10 @@
 """How many devices at 100 Hz one recorder process sustains: this process publishes, for N
 devices at once, the traffic of a live session (per 10 ms tick: EMG, label, features,
-learners, intent, oracle status, motor command, motor state) for some seconds; the recorder
-records all of it; its file says how many messages it wrote, dropped (queue full) and saw
-missing by seq. N doubles until the recorder loses messages. Baseline, same run: the
-recorder's own write path (validate + append) in this process, messages per second.
+learners, intent, oracle status, motor command, motor state) for some seconds, in one batch
+per stream and tick as the services send them; the recorder records all of it; its file says
+how many messages it wrote, dropped (queue full) and saw missing by seq. N doubles until the
+recorder loses messages. Baseline, same run: the recorder's own write path (validate +
+append) in this process, messages per second.
 
     uv run python -m tests.benchmarks.recorder_capacity [--seconds 10] [--max-devices 32]
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import platform
 import signal
@@ -38,6 +40,7 @@ from orthosis.wire.messages import (
     decode,
     encode,
 )
+from orthosis.wire.tick_batches import STREAM_OF_TOPIC, STREAMS, BatchItem, encode_batch
 from orthosis.wire.topic_schemas import schema_of_topic
 from orthosis_services.bus import BusSettings, make_zenoh_config, wait_for_presence
 from orthosis_services.recorder.recording_file import RecordingFile, create_output
@@ -110,6 +113,15 @@ def in_process_rate(path: Path, ticks: list[list[tuple[str, bytes]]]) -> float:
     return count / (time.perf_counter() - started)
 
 
+def batches_of(tick: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
+    """One tick's (key, payload) pairs as (stream, batch) pairs."""
+    items: dict[str, list[BatchItem]] = {}
+    for key, payload in tick:
+        _root, device, topic = key.split("/", 2)
+        items.setdefault(STREAM_OF_TOPIC[topic], []).append(BatchItem(device, topic, payload))
+    return [(stream, encode_batch(stream_items)) for stream, stream_items in items.items()]
+
+
 def run_devices(state: Path, n: int, seconds: float) -> dict[str, float]:
     devices = [f"dev{i}" for i in range(n)]
     ticks = payloads(devices, round(seconds / TICK_S))
@@ -128,20 +140,24 @@ def run_devices(state: Path, n: int, seconds: float) -> dict[str, float]:
         )  # fmt: skip
         with zenoh.open(make_zenoh_config(BusSettings(mode="client", connect=[endpoint]))) as s:
             wait_for_presence(s, [keys.alive(d, "recorder") for d in devices], timeout_s=60)
+            # As the services send them: per tick one batch per stream for every device.
+            batched = [batches_of(tick) for tick in ticks]
             publishers = {
-                key: s.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
-                for key, _ in ticks[0]
+                stream: s.declare_publisher(
+                    keys.batch(stream, "benchmark"), congestion_control=zenoh.CongestionControl.DROP
+                )
+                for stream in STREAMS
             }
             started = time.monotonic()
             late = 0
-            for index, tick in enumerate(ticks):
+            for index, tick_batches in enumerate(batched):
                 due = started + index * TICK_S
                 if (wait := due - time.monotonic()) > 0:
                     time.sleep(wait)
                 elif wait < -TICK_S:
                     late += 1
-                for key, payload in tick:
-                    publishers[key].put(payload)
+                for stream, batch in tick_batches:
+                    publishers[stream].put(batch)
             publish_s = time.monotonic() - started
             time.sleep(1.0)  # let the last samples arrive before SIGTERM (not a sync point)
             recorder.send_signal(signal.SIGTERM)
@@ -166,7 +182,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--max-devices", type=int, default=32)
+    parser.add_argument("--json", type=Path, metavar="PATH", help="also write the figures here")
     args = parser.parse_args(argv)
+    steps: list[dict[str, float]] = []
     with tempfile.TemporaryDirectory(prefix="recorder-bench-") as folder:
         state = Path(folder)
         sample = payloads(["x"], 1000)
@@ -193,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{result['dropped']}, missing by seq {result['missing_by_seq']}); "
                 f"exit {result['exit_code']}; load {os.getloadavg()[0]:.2f}"
             )
+            steps.append({"devices": n, **result, "lost": lost})
             if lost > 0:
                 break
             sustained = n
@@ -200,6 +219,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sustained without loss: {sustained} devices at 100 Hz")
         if sustained:
             print(f"ratio sustained / in-process baseline: {sustained / (rate / per_device):.2f}")
+        if args.json is not None:
+            figures = {
+                "max_devices_no_loss": sustained,
+                "baseline_messages_per_s": round(rate),
+                "messages_per_s_per_device": round(per_device),
+                "steps": steps,
+            }
+            args.json.write_text(json.dumps(figures, indent=2) + "\n")
     return 0
 
 
