@@ -8,9 +8,11 @@ scripted subjects; ``--source emulator``: the emulated orthoses on serial ports,
 loop), and after a warm-up this process watches ``--seconds`` of it:
 
 - every device's classifier motor commands: a tick is lost when its seq is missing;
-- the age of each intent when it arrives here: its arrival minus its sensor time, minus the
-  device's smallest (arrival − sensor time) of features, so the fastest tick of a device
-  counts as 0 ms old (the realtime pacer's start, unseen from outside, cancels out);
+- the age of each intent when it arrives here: its arrival minus the arrival of the
+  gateway's sensor batch that completed its tick (what the pipeline adds; the pass rule).
+  Also reported: its arrival minus its sensor time, minus the device's smallest
+  (arrival − sensor time) of features, which adds what the gateway's own simulation delays
+  the samples by (it generates every subject a block at a time, all in one thread);
 - CPU of every process (``/proc``), the launcher with its embedded router included.
 
 It watches the batches the services exchange (one sample per stream and round), not the
@@ -43,6 +45,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 from orthosis.algorithm.methods import train
 from orthosis.model.model_file import save_model
 from orthosis.sim.simulated_subject import SimulatedSubject, calibration_recording
@@ -64,7 +67,11 @@ class Watch:
     """What arrives here in the window, per device: stamps by seq."""
 
     features_offset_ns: dict[str, int] = field(default_factory=dict)  # min(arrival − sensor)
-    intents: dict[str, list[tuple[int, int]]] = field(default_factory=lambda: defaultdict(list))
+    # Arrival of the sensor batch holding each tick's tick-completing EMG sample, by device.
+    sensors: dict[str, dict[int, int]] = field(default_factory=lambda: defaultdict(dict))
+    intents: dict[str, list[tuple[int, int, int]]] = field(
+        default_factory=lambda: defaultdict(list)
+    )  # (seq, sensor time, arrival)
     commands: dict[str, set[int]] = field(default_factory=lambda: defaultdict(set))
     malformed: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -78,13 +85,22 @@ class Watch:
                 if offset is None or stamp - sensor_ns < offset:
                     self.features_offset_ns[item.device] = stamp - sensor_ns
 
+    def on_sensors(self, sample: zenoh.Sample) -> None:
+        stamp = time.monotonic_ns()
+        for item in self._items(sample):
+            if item.topic == "sensors/emg":
+                sensor_ns = _sensor_time(item.payload)
+                if sensor_ns % TICK_PERIOD_NS == 0:
+                    with self.lock:
+                        self.sensors[item.device][sensor_ns // TICK_PERIOD_NS] = stamp
+
     def on_intent(self, sample: zenoh.Sample) -> None:
         stamp = time.monotonic_ns()
         for item in self._items(sample):
             if item.topic == "intent":
                 message = decode(IntentMessage, item.payload)
                 with self.lock:
-                    self.intents[item.device].append((message.sensor_time_ns, stamp))
+                    self.intents[item.device].append((message.seq, message.sensor_time_ns, stamp))
 
     def on_motor(self, sample: zenoh.Sample) -> None:
         for item in self._items(sample):
@@ -168,6 +184,7 @@ def run_step(devices: int, args: argparse.Namespace, model: Path, work: Path) ->
             time.sleep(args.warm_up_s)  # start-up transients out of the window
             pids = launcher_pids(launcher, state)
             subscribers = [
+                session.declare_subscriber(keys.batches("sensors"), watch.on_sensors),
                 session.declare_subscriber(keys.batches("features"), watch.on_features),
                 session.declare_subscriber(keys.batches("intent"), watch.on_intent),
                 session.declare_subscriber(keys.batches("motor"), watch.on_motor),
@@ -193,12 +210,15 @@ def run_step(devices: int, args: argparse.Namespace, model: Path, work: Path) ->
     recorded = recording_stats(state / "recordings")
 
     with watch.lock:
-        ages_ms, lost, rates = [], 0, []
+        ages_ms, source_ages_ms, lost, rates = [], [], 0, []
         for name in names:
             offset = watch.features_offset_ns.get(name)
-            for sensor_ns, stamp in watch.intents.get(name, []):
+            published = watch.sensors.get(name, {})
+            for seq, sensor_ns, stamp in watch.intents.get(name, []):
+                if seq in published:
+                    ages_ms.append((stamp - published[seq]) / 1e6)
                 if offset is not None:
-                    ages_ms.append((stamp - sensor_ns - offset) / 1e6)
+                    source_ages_ms.append((stamp - sensor_ns - offset) / 1e6)
             seqs = sorted(watch.commands.get(name, set()))
             if len(seqs) < 2:
                 lost += int(elapsed * TICK_HZ)
@@ -214,6 +234,7 @@ def run_step(devices: int, args: argparse.Namespace, model: Path, work: Path) ->
     cpu_ms = sum(per_process.values())
     p99_age = float(np.percentile(ages_ms, 99)) if ages_ms else float("inf")
     max_age = max(ages_ms) if ages_ms else float("inf")
+    p99_source_age = float(np.percentile(source_ages_ms, 99)) if source_ages_ms else float("inf")
     recording_ok = recorded.get("dropped_queue_full", 1) == 0 and (
         recorded.get("missing_by_seq", 1) == 0
     )
@@ -225,6 +246,7 @@ def run_step(devices: int, args: argparse.Namespace, model: Path, work: Path) ->
         "min_command_hz": round(min(rates), 1),
         "intent_age_p99_ms": round(p99_age, 2),
         "intent_age_max_ms": round(max_age, 2),
+        "intent_age_from_sensor_time_p99_ms": round(p99_source_age, 2),
         "cpu_ms_per_device_tick": round(cpu_ms, 4),
         "per_process_cpu_ms": {name: round(value, 4) for name, value in per_process.items()},
         "recording": recorded,
@@ -259,7 +281,8 @@ def main() -> int:
         print(
             f"{devices:4d} devices: {'pass' if step['passed'] else 'FAIL'}  "
             f"lost {step['ticks_lost']}  min {step['min_command_hz']} Hz  "
-            f"intent age p99 {step['intent_age_p99_ms']} ms max {step['intent_age_max_ms']} ms  "
+            f"intent age p99 {step['intent_age_p99_ms']} ms max {step['intent_age_max_ms']} ms "
+            f"(from sensor time p99 {step['intent_age_from_sensor_time_p99_ms']} ms)  "
             f"cpu {step['cpu_ms_per_device_tick']:.3f} ms/device-tick  "
             f"recording {step['recording']}  load {step['load_average']}"
         )
