@@ -21,28 +21,19 @@ from orthosis.algorithm.algorithm_config import TICK_PERIOD_NS
 
 class RealtimePacer:
     """Sensor time ``t`` is due at ``origin + (t − t₀) / speed`` of the monotonic clock,
-    where ``t₀`` is the first reading's time: a slow publisher catches up, never drifts.
-    ``origin_s`` (default: when the first reading comes) lets several pacers run in step."""
+    where ``t₀`` is the first reading's time: a slow publisher catches up, never drifts."""
 
-    def __init__(
-        self,
-        speed: float = 1.0,
-        clock_s: Callable[[], float] = time.monotonic,
-        *,
-        origin_s: float | None = None,
-    ) -> None:
+    def __init__(self, speed: float = 1.0, clock_s: Callable[[], float] = time.monotonic) -> None:
         if not speed > 0:
             raise ValueError(f"speed must be positive, got {speed}")
         self._speed = speed
         self._clock_s = clock_s
-        self._origin_s = origin_s
         self._origin: tuple[int, float] | None = None
 
     def wait_until_due(self, sensor_time_ns: int, stop: threading.Event) -> bool:
         """Block until the reading is due; False if ``stop`` was set meanwhile."""
         if self._origin is None:
-            origin_s = self._clock_s() if self._origin_s is None else self._origin_s
-            self._origin = (sensor_time_ns, origin_s)
+            self._origin = (sensor_time_ns, self._clock_s())
         first_ns, origin_s = self._origin
         delay_s = origin_s + (sensor_time_ns - first_ns) / 1e9 / self._speed - self._clock_s()
         if delay_s > 0:

@@ -1,7 +1,8 @@
-"""When the gateway sends its batch of sensor messages: at the end of each device's tick, or —
-for devices streaming in step (recordings, simulated subjects: paced by sensor time from one
-shared origin) — once every one of them has ended the tick, so a host's devices cost the
-services one sample per tick instead of one per device.
+"""When the gateway sends its batch of sensor messages: at each reading of a live source, at
+the end of each tick of a recording paced otherwise, or — for devices streaming in step
+(recordings, simulated subjects: one thread, one pacer) — once every
+one of them has ended the tick, so a host's devices cost the services one sample per tick
+instead of one per device.
 
 A device is never held back by a slower peer for longer than one of its own ticks: a device
 that ends a new tick before a peer ended the last sends what is waiting at once.
@@ -17,18 +18,29 @@ from orthosis_services.bus.stream_publisher import BatchSink
 
 
 class TickFlush(Protocol):
+    def reading_done(self, device: str) -> None:
+        """``device`` has published a reading."""
+
     def tick_done(self, device: str) -> None:
-        """``device`` has published everything of its latest tick."""
+        """``device`` has published the reading that completes a tick."""
 
     def finished(self, device: str) -> None:
         """``device``'s source has ended: nobody waits for it any more."""
 
 
 class EachDeviceFlush:
-    """Live sources (a serial line, a Myo) tick in their own phase: each sends its own."""
+    """Each device sends its own, at the end of each tick; with ``every_reading``, each reading
+    at once. A live source (a serial line, a Myo) needs that: it ticks in its own phase, and
+    a frame's readings can follow the EMG frame that completes the tick (the encoder after
+    the EMG on the serial line), which would otherwise wait a tick for the next batch."""
 
-    def __init__(self, sink: BatchSink) -> None:
+    def __init__(self, sink: BatchSink, *, every_reading: bool) -> None:
         self._sink = sink
+        self._every_reading = every_reading
+
+    def reading_done(self, device: str) -> None:
+        if self._every_reading:
+            self._sink.flush()
 
     def tick_done(self, device: str) -> None:
         self._sink.flush()
@@ -45,6 +57,9 @@ class RoundFlush:
         self._running = set(devices)
         self._done: set[str] = set()
         self._lock = threading.Lock()
+
+    def reading_done(self, device: str) -> None:
+        pass  # in step, a tick's readings go together
 
     def tick_done(self, device: str) -> None:
         with self._lock:

@@ -197,6 +197,7 @@ class SensorFeed:
     def take(self, reading: DeviceReading, stop: threading.Event) -> Outcome:
         """Publish one reading that is due; "running" unless the lockstep replay ended."""
         self._publish(reading)
+        self._round.reading_done(self.device)
         self._last_time_ns = reading.sensor_time_ns
         if not isinstance(reading, EmgReading):
             return "running"
@@ -350,8 +351,11 @@ class Gateway:
             stack.callback(batches.close)
             sources = [self._sources[device] for device in settings.devices]
             in_step = settings.pacing == "realtime" and not any(s.live for s in sources)
+            live = any(s.live for s in sources)
             round_flush: TickFlush = (
-                RoundFlush(batches, settings.devices) if in_step else EachDeviceFlush(batches)
+                RoundFlush(batches, settings.devices)
+                if in_step
+                else EachDeviceFlush(batches, every_reading=live)
             )
             streamers = []
             for device, source in zip(settings.devices, sources, strict=True):

@@ -19,7 +19,7 @@ from orthosis.wire.tick_batches import (
     topics_of_stream,
 )
 from orthosis_services.bus.typed_subscriber import stream_of_subscription
-from orthosis_services.gateway.round_flush import RoundFlush
+from orthosis_services.gateway.round_flush import EachDeviceFlush, RoundFlush
 from tests.message_builders import intent_message
 
 devices = st.from_regex(r"[A-Za-z0-9_-]{1,64}", fullmatch=True)
@@ -117,3 +117,14 @@ def test_a_device_is_not_held_back_by_a_peer_for_more_than_a_tick() -> None:
     flush.finished("b")  # b's source ended: a no longer waits for it
     flush.tick_done("a")
     assert sink.flushes == 3
+
+
+def test_a_live_source_sends_each_reading_at_once_a_recording_each_tick() -> None:
+    live, recorded = CountingSink(), CountingSink()
+    live_flush = EachDeviceFlush(live, every_reading=True)  # type: ignore[arg-type]
+    recorded_flush = EachDeviceFlush(recorded, every_reading=False)  # type: ignore[arg-type]
+    for flush in (live_flush, recorded_flush):
+        for _reading in range(3):  # e.g. an EMG frame, then the encoder and the IMU
+            flush.reading_done("a")
+        flush.tick_done("a")
+    assert (live.flushes, recorded.flushes) == (4, 1)
