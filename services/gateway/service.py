@@ -350,8 +350,8 @@ class Gateway:
             batches = BatchSink(self._session, SERVICE)
             stack.callback(batches.close)
             sources = [self._sources[device] for device in settings.devices]
-            in_step = settings.pacing == "realtime" and not any(s.live for s in sources)
             live = any(s.live for s in sources)
+            in_step = settings.pacing == "realtime" and not live
             round_flush: TickFlush = (
                 RoundFlush(batches, settings.devices)
                 if in_step

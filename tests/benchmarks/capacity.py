@@ -56,6 +56,7 @@ from orthosis_services.bus import wait_for_presence
 from orthosis_services.launcher.service_plan import SERVICES
 from orthosis_services.recordings.mcap_reader import read_mcap
 from tests.benchmarks.pipeline_latency import in_process_baseline
+from tests.benchmarks.replay_throughput import process_cpu_s
 from tests.integration.conftest import client_config, free_port
 
 MAX_INTENT_AGE_MS = 20.0
@@ -124,15 +125,14 @@ def _sensor_time(payload: bytes) -> int:
     return int(payload[start:end])
 
 
-def process_cpu_s(pids: dict[str, int]) -> dict[str, float]:
-    ticks = os.sysconf("SC_CLK_TCK")
+def processes_cpu_s(pids: dict[str, int]) -> dict[str, float]:
+    """CPU seconds of each named process still running."""
     cpu = {}
     for name, pid in pids.items():
         try:
-            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
+            cpu[name] = process_cpu_s(pid)
+        except OSError:  # gone (a service that died): left out, the step fails on its ticks
             continue
-        cpu[name] = (int(fields[11]) + int(fields[12])) / ticks
     return cpu
 
 
@@ -193,9 +193,9 @@ def run_step(devices: int, args: argparse.Namespace, model: Path, work: Path) ->
             with watch.lock:
                 watch.intents.clear()
                 watch.commands.clear()
-            before, started = process_cpu_s(pids), time.monotonic()
+            before, started = processes_cpu_s(pids), time.monotonic()
             time.sleep(args.seconds)
-            after, elapsed = process_cpu_s(pids), time.monotonic() - started
+            after, elapsed = processes_cpu_s(pids), time.monotonic() - started
             for subscriber in subscribers:
                 subscriber.undeclare()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
             load = os.getloadavg()[0]
