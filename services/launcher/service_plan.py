@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import re
 import sys
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -64,6 +64,9 @@ class PlanInputs:
     control_plane_tokens: Path | None = None
     source: DeviceSource = "emulator"
     ports_dir: Path | None = None  # the emulator's serial ports
+    # Each service's Zenoh config holding its own credentials (``bus_access``); a service
+    # without one joins an open bus.
+    zenoh_configs: Mapping[str, Path] = field(default_factory=dict)
 
     def ports(self) -> list[str]:
         """``--port PATH`` for every device, in device order."""
@@ -147,6 +150,13 @@ def service_arguments(name: str, inputs: PlanInputs) -> list[str]:
     raise ValueError(f"unknown service {name!r}")
 
 
+def zenoh_config_arguments(name: str, inputs: PlanInputs) -> list[str]:
+    """``--zenoh-config FILE`` when the service has credentials: in a file, never on the
+    command line (which every user of the host can read in /proc)."""
+    path = inputs.zenoh_configs.get(name)
+    return [] if path is None else ["--zenoh-config", str(path)]
+
+
 def plan(services: Sequence[str], inputs: PlanInputs) -> list[PlannedService]:
     planned = []
     for name in services:
@@ -159,6 +169,7 @@ def plan(services: Sequence[str], inputs: PlanInputs) -> list[PlannedService]:
             "--mode", "peer", "--connect", inputs.connect, "--listen", "tcp/127.0.0.1:0",
             *[argument for device in inputs.devices for argument in ("--device", device)],
             *service_arguments(name, inputs),
+            *zenoh_config_arguments(name, inputs),
         )  # fmt: skip
         planned.append(
             PlannedService(

@@ -1,7 +1,8 @@
 """``orthosis up``: the whole system on one machine with one command.
 
 Opens an embedded Zenoh router in this process, trains (or loads) the model, starts every
-service as its own OS process connected to that router as a client, waits until each one's
+service as its own OS process connected to that router as a peer, with credentials of its own
+(``bus_access``: nobody without them can connect, monitors only read), waits until each one's
 liveliness tokens are present, prints where to look, supervises the children (a child that
 dies is restarted after a back-off; the motor bridge holds the motor meanwhile) and on
 Ctrl-C / SIGTERM stops them in order, closes the router and exits 0.
@@ -38,6 +39,7 @@ from orthosis_services.bus import (
     stop_on_signals,
     wait_for_presence,
 )
+from orthosis_services.launcher.bus_access import BusAccess, prepare_bus_access
 from orthosis_services.launcher.control_plane_access import ControlPlaneAccess, prepare_access
 from orthosis_services.launcher.default_model import (
     ProvidedModel,
@@ -185,10 +187,15 @@ def launch(options: LaunchOptions, stop: threading.Event) -> None:
                 access = prepare_access(layout.root, options.control_plane_port)
             except OSError as error:
                 raise LaunchError(f"cannot write the control plane's token: {error}") from None
+        endpoint = connect_endpoint(options.listen[0])
+        try:
+            bus = prepare_bus_access(layout.root, options.services, endpoint)
+        except OSError as error:
+            raise LaunchError(f"cannot write the bus credentials: {error}") from None
         inputs = PlanInputs(
             devices=options.devices,
             seed=options.seed,
-            connect=connect_endpoint(options.listen[0]),
+            connect=endpoint,
             model_path=model.path if model else None,
             model_version=model.version if model else 0,
             recordings_dir=layout.recordings,
@@ -198,10 +205,11 @@ def launch(options: LaunchOptions, stop: threading.Event) -> None:
             control_plane_tokens=access.tokens_file if access else None,
             source=options.source,
             ports_dir=layout.ports,
+            zenoh_configs=bus.service_configs,
         )
         services = plan(options.services, inputs)
-        with _open_router(options) as router:
-            _run_services(router, services, options, layout, model, access, stop)
+        with _open_router(options, bus) as router:
+            _run_services(router, services, options, layout, model, access, bus, stop)
 
 
 def _provide_model(options: LaunchOptions, layout: StateLayout) -> ProvidedModel | None:
@@ -220,7 +228,7 @@ def _provide_model(options: LaunchOptions, layout: StateLayout) -> ProvidedModel
 
 
 @contextlib.contextmanager
-def _open_router(options: LaunchOptions) -> Iterator[zenoh.Session]:
+def _open_router(options: LaunchOptions, bus: BusAccess) -> Iterator[zenoh.Session]:
     settings = BusSettings(
         mode="router",
         listen=list(options.listen),
@@ -229,7 +237,7 @@ def _open_router(options: LaunchOptions) -> Iterator[zenoh.Session]:
         config_file=options.zenoh_config,
     )
     try:
-        router = zenoh.open(make_zenoh_config(settings))
+        router = zenoh.open(bus.secure_router(make_zenoh_config(settings)))
     except zenoh.ZError as error:
         raise LaunchError(
             f"cannot open the embedded Zenoh router on {', '.join(options.listen)}: {error} "
@@ -248,6 +256,7 @@ def _run_services(
     layout: StateLayout,
     model: ProvidedModel | None,
     access: ControlPlaneAccess | None,
+    bus: BusAccess,
     stop: threading.Event,
 ) -> None:
     group = ProcessGroup(
@@ -268,7 +277,7 @@ def _run_services(
                 return  # stopped while starting: a requested stop, not a failure
         # The recorder announces its file right after its token: this wait is short.
         path = recording.next_path(_RECORDING_ANNOUNCEMENT_S) if recording else None
-        print(where_to_look(options, services, layout, model, path, access), flush=True)
+        print(where_to_look(options, services, layout, model, path, bus, access), flush=True)
         _supervise(group, options.devices, layout, recording, EventPublisher(router), stop)
     finally:
         codes = group.stop(options.stop_timeout_s)

@@ -3,10 +3,13 @@ a one-line subscriber to copy, the model, the recordings and the logs."""
 
 from __future__ import annotations
 
+import json
 import shlex
+from pathlib import Path
 
 from orthosis.wire import keys
 from orthosis.wire.topic_schemas import TOPIC_SCHEMAS
+from orthosis_services.launcher.bus_access import BusAccess
 from orthosis_services.launcher.control_plane_access import ControlPlaneAccess
 from orthosis_services.launcher.default_model import ProvidedModel
 from orthosis_services.launcher.options import LaunchOptions
@@ -14,13 +17,11 @@ from orthosis_services.launcher.service_plan import PlannedService, connect_endp
 from orthosis_services.launcher.state_dir import StateLayout
 
 
-def subscriber_snippet(endpoint: str, key_expr: str) -> str:
+def subscriber_snippet(monitor_config: Path, key_expr: str) -> str:
     """A shell command running a zenoh-python one-liner that prints every sample on
-    ``key_expr``. The config is a Python dict rendered with ``str``: JSON5 accepts its single
-    quotes, so the code needs none of its own and fits in one pair of shell quotes."""
-    config = f'dict(mode="client", connect=dict(endpoints=["{endpoint}"]))'
+    ``key_expr``, connected with the monitor's config file (its read-only credentials)."""
     code = (
-        f"import zenoh; s = zenoh.open(zenoh.Config.from_json5(str({config}))); "
+        f"import zenoh; s = zenoh.open(zenoh.Config.from_file({json.dumps(str(monitor_config))})); "
         # A named subscriber: a temporary one would be undeclared at once.
         f'sub = s.declare_subscriber("{key_expr}"); '
         "[print(x.key_expr, x.payload.to_string()) for x in sub]"
@@ -34,6 +35,7 @@ def where_to_look(
     layout: StateLayout,
     model: ProvidedModel | None,
     recording: str | None,
+    bus: BusAccess,
     access: ControlPlaneAccess | None = None,
 ) -> str:
     endpoint = connect_endpoint(options.listen[0])
@@ -41,8 +43,9 @@ def where_to_look(
     lines = [
         f"orthosis is up: {', '.join(s.name for s in services)} "
         f"for device(s) {', '.join(options.devices)}",
-        f"  router      {', '.join(options.listen)} (connect any Zenoh client to {endpoint})",
+        f"  router      {', '.join(options.listen)} (clients connect to {endpoint})",
     ]
+    lines.append(f"  monitor     {bus.monitor_config} (read-only Zenoh client config)")
     for device in options.devices:
         lines.append(
             f"  keys        {keys.everything(device)}  (presence: {keys.alive(device, '*')})"
@@ -65,7 +68,7 @@ def where_to_look(
         ]
     lines += [
         f"  logs        {layout.run_logs}/<service>.log",
-        f"  watch       {subscriber_snippet(endpoint, keys.intent(first))}",
+        f"  watch       {subscriber_snippet(bus.monitor_config, keys.intent(first))}",
         "Ctrl-C (or SIGTERM) stops everything.",
     ]
     return "\n".join(lines)

@@ -57,7 +57,7 @@ from orthosis_services.launcher.service_plan import SERVICES
 from orthosis_services.recordings.mcap_reader import read_mcap
 from tests.benchmarks.pipeline_latency import in_process_baseline
 from tests.benchmarks.replay_throughput import process_cpu_s
-from tests.integration.conftest import client_config, free_port
+from tests.integration.conftest import free_port
 
 MAX_INTENT_AGE_MS = 20.0
 TICK_HZ = 100
@@ -177,7 +177,8 @@ def run_step(devices: int, args: argparse.Namespace, model: Path, work: Path) ->
     watch = Watch()
     try:
         wait_up(stdout, launcher, timeout_s=120 + devices)
-        with zenoh.open(client_config(endpoint)) as session:
+        # As a monitor would: the read-only credentials the launcher wrote.
+        with zenoh.open(zenoh.Config.from_file(str(state / "zenoh-monitor.json5"))) as session:
             services = [s for s in SERVICES if s != "device_emulator" or args.source == "emulator"]
             wanted = [keys.alive(name, service) for name in names for service in services]
             wait_for_presence(session, wanted, timeout_s=60)

@@ -32,6 +32,7 @@ from orthosis_services.bus import (
     wait_for_presence,
 )
 from orthosis_services.bus.channel_pump import ChannelPump
+from tests.integration.launcher_harness import Launcher, monitor_config, start_launcher
 
 M = TypeVar("M", bound=Message)
 
@@ -331,3 +332,36 @@ def start_service(
 # The control-plane fixtures live with their harness; imported here, after everything the
 # harness takes from this module, so that each test module can request them by name.
 from tests.integration.control_plane_harness import model_path, start_control_plane  # noqa: E402, F401
+
+
+@pytest.fixture
+def launch(tmp_path: Path) -> Iterator[Callable[..., Launcher]]:
+    """``launch(*args, env={...}, listen=...)`` starts ``orthosis up`` (by default on a free
+    port) with a fresh state dir; at teardown it is stopped if still running."""
+    started: list[Launcher] = []
+
+    def start(*args: str, env: dict[str, str] | None = None, listen: str = "") -> Launcher:
+        endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
+        launcher = start_launcher(tmp_path / f"run{len(started)}", endpoint, *args, env=env)
+        started.append(launcher)
+        return launcher
+
+    yield start
+    for launcher in started:
+        launcher.stop()
+
+
+@pytest.fixture
+def connect() -> Iterator[Callable[[Launcher], zenoh.Session]]:
+    """A monitor's session on a launcher's router, with the read-only credentials it wrote
+    (opened once the launcher is up)."""
+    sessions: list[zenoh.Session] = []
+
+    def open_session(launcher: Launcher) -> zenoh.Session:
+        session = zenoh.open(monitor_config(launcher))
+        sessions.append(session)
+        return session
+
+    yield open_session
+    for session in sessions:
+        session.close()  # type: ignore[no-untyped-call]  # stub lacks "-> None"

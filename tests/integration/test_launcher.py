@@ -8,11 +8,8 @@ import json
 import os
 import re
 import signal
-import subprocess
-import sys
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -36,135 +33,16 @@ from orthosis.wire.messages import (
     PressureSample,
 )
 from orthosis_services.bus import wait_for_presence
-from tests.integration.conftest import Collector, client_config, free_port
+from tests.integration.conftest import Collector, free_port
+from tests.integration.launcher_harness import (
+    UP_TIMEOUT_S,
+    Launcher,
+    children_of,
+    wait_until_gone,
+)
 
 MS = 1_000_000
 TICK_NS = 10 * MS
-UP_TIMEOUT_S = 180.0  # six interpreters importing numpy/scipy/zenoh on two cores, plus training
-STOP_TIMEOUT_S = 60.0
-
-
-# --- the launcher as a real process --------------------------------------------------------
-
-
-def launcher_command() -> list[str]:
-    return [sys.executable, "-m", "orthosis_services.cli.main", "up"]
-
-
-def process_exists(pid: int) -> bool:
-    """True while ``pid`` runs (a zombie awaiting its reaper counts as gone)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
-
-
-def children_of(pid: int) -> dict[int, str]:
-    """The running child processes of ``pid`` and their command lines, from /proc."""
-    children = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
-        except (FileNotFoundError, ProcessLookupError):
-            continue
-        if int(fields[1]) == pid and fields[0] != "Z":
-            children[int(entry.name)] = command
-    return children
-
-
-def wait_until_gone(pids: list[int], timeout_s: float = 10.0) -> list[int]:
-    deadline = time.monotonic() + timeout_s
-    while (alive := [pid for pid in pids if process_exists(pid)]) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return alive
-
-
-@dataclass
-class Launcher:
-    process: subprocess.Popen[bytes]
-    endpoint: str
-    state_dir: Path
-    stdout: Path
-    stderr: Path
-
-    def output(self) -> str:
-        return (
-            f"stdout:\n{self.stdout.read_text(errors='replace')}\n"
-            f"stderr:\n{self.stderr.read_text(errors='replace')}"
-        )
-
-    def wait_up(self, timeout_s: float = UP_TIMEOUT_S) -> str:
-        """Wait for the "orthosis is up" banner; return stdout. Fails at once if it exits."""
-        deadline = time.monotonic() + timeout_s
-        while "orthosis is up" not in (text := self.stdout.read_text(errors="replace")):
-            code = self.process.poll()
-            assert code is None, f"the launcher exited with {code}:\n{self.output()}"
-            assert time.monotonic() < deadline, f"not up within {timeout_s} s:\n{self.output()}"
-            time.sleep(0.05)
-        return text
-
-    def stop(self) -> int:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-        try:
-            return self.process.wait(STOP_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
-            return -9
-
-    def pids_file(self) -> dict[str, int]:
-        data: dict[str, int] = json.loads((self.state_dir / "logs/latest/pids.json").read_text())
-        return data
-
-    def recordings(self) -> list[Path]:
-        return sorted((self.state_dir / "recordings").glob("*.mcap"))
-
-
-@pytest.fixture
-def launch(tmp_path: Path) -> Iterator[Callable[..., Launcher]]:
-    """``launch(*args, env={...}, listen=...)`` starts the launcher (by default on a free
-    port) with a fresh state dir; at teardown it is stopped if still running."""
-    started: list[Launcher] = []
-    # Only the test's settings: whatever ORTHOSIS_* the developer's shell exports is dropped.
-    clean = {k: v for k, v in os.environ.items() if not k.startswith("ORTHOSIS_")}
-
-    def start(*args: str, env: dict[str, str] | None = None, listen: str = "") -> Launcher:
-        endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
-        run = tmp_path / f"run{len(started)}"
-        run.mkdir()
-        stdout, stderr = run / "stdout.txt", run / "stderr.txt"
-        command = [*launcher_command(), "--listen", endpoint, "--state-dir", str(run / "state")]
-        with stdout.open("wb") as out, stderr.open("wb") as err:
-            process = subprocess.Popen(
-                [*command, *args], stdout=out, stderr=err, env={**clean, **(env or {})}
-            )
-        launcher = Launcher(process, endpoint, run / "state", stdout, stderr)
-        started.append(launcher)
-        return launcher
-
-    yield start
-    for launcher in started:
-        launcher.stop()
-
-
-@pytest.fixture
-def connect() -> Iterator[Callable[[Launcher], zenoh.Session]]:
-    """A plain client session on a launcher's router (opened once the launcher is up)."""
-    sessions: list[zenoh.Session] = []
-
-    def open_session(launcher: Launcher) -> zenoh.Session:
-        session = zenoh.open(client_config(launcher.endpoint))
-        sessions.append(session)
-        return session
-
-    yield open_session
-    for session in sessions:
-        session.close()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
 
 
 def assert_stopped_cleanly(launcher: Launcher, children: dict[int, str]) -> None:

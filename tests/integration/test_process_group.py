@@ -18,7 +18,7 @@ from orthosis_services.launcher.process_group import (
     RestartPolicy,
     SupervisionEvent,
 )
-from tests.integration.test_launcher import process_exists
+from tests.integration.launcher_harness import process_exists
 
 
 def python_child(tmp_path: Path, name: str, code: str, *, stop_phase: int = 0) -> ChildSpec:
