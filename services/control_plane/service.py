@@ -39,6 +39,8 @@ class ControlPlane:
                 app,
                 host=settings.host,
                 port=settings.port,
+                ssl_certfile=settings.tls_certificate,
+                ssl_keyfile=settings.tls_key,
                 log_level=settings.log_level.lower(),
                 access_log=settings.log_level == "DEBUG",
                 lifespan="on",
@@ -56,7 +58,10 @@ class ControlPlane:
             if server.started and presence is None:
                 # Ready means "answers HTTP": the launcher waits for these tokens.
                 presence = Presence(self._session, SERVICE, settings.devices)
-                logger.info("%s listening on http://%s:%d", SERVICE, settings.host, settings.port)
+                logger.info(
+                    "%s listening on %s://%s:%d",
+                    SERVICE, settings.scheme, settings.host, settings.port,
+                )  # fmt: skip
         if presence is not None:
             presence.close()
         server.should_exit = True

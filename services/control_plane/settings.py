@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import AfterValidator, BeforeValidator, Field
+from pydantic import AfterValidator, BeforeValidator, Field, model_validator
 from pydantic_settings import NoDecode, SettingsConfigDict
 
 from orthosis_services.bus.device_settings import check_devices, split_comma_list
@@ -27,6 +27,16 @@ class ControlPlaneSettings(ServiceSettings):
         8000, ge=0, le=65535, description="HTTP port (0: any free port)",
         json_schema_extra=cli_flag(metavar="PORT"),
     )  # fmt: skip
+    tls_certificate: Path | None = Field(
+        None,
+        description="PEM certificate (chain) to serve HTTPS with; with --tls-key",
+        json_schema_extra=cli_flag(metavar="FILE"),
+    )
+    tls_key: Path | None = Field(
+        None,
+        description="PEM private key of --tls-certificate",
+        json_schema_extra=cli_flag(metavar="FILE"),
+    )
     database: Path = Field(
         Path("control-plane.sqlite3"),
         description="SQLite file of config, snapshots and audit log",
@@ -72,3 +82,13 @@ class ControlPlaneSettings(ServiceSettings):
         2.0, gt=0.0, le=60.0, description="window of the message rates in the device status",
         json_schema_extra=environment_only(),
     )  # fmt: skip
+
+    @model_validator(mode="after")
+    def _tls_certificate_and_key_together(self) -> ControlPlaneSettings:
+        if (self.tls_certificate is None) != (self.tls_key is None):
+            raise ValueError("--tls-certificate and --tls-key go together (HTTPS needs both)")
+        return self
+
+    @property
+    def scheme(self) -> str:
+        return "http" if self.tls_certificate is None else "https"

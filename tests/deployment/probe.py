@@ -1,0 +1,219 @@
+"""What a machine of the test clinic does and sees, run inside its namespace by
+``tests.deployment.clinic``; each command prints one JSON object on stdout.
+
+    connect CONFIG                 can a client with this config connect?
+    ready CONFIG DEVICE SERVICES   wait (60 s) for the services' liveliness tokens
+    watch CONFIG DEVICE SECONDS    rates of every stage, latency sensor → motor command
+    forge CONFIG DEVICE            a monitor writes what the pipeline acts on; a second
+                                   monitor session says what got through
+    commands CONFIG DEVICE SECONDS every motor command's arrival (wall clock) and source
+    threshold URL CA TOKEN DEVICE  a therapist's HTTPS threshold change, until applied
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import json
+import statistics
+import sys
+import threading
+import time
+from collections import defaultdict
+from typing import Any
+
+import httpx
+import zenoh
+
+from orthosis.wire import keys
+from orthosis.wire.messages import DeviceConfig, Override, encode
+from orthosis_services.bus import PresenceTimeoutError, wait_for_presence
+from tests.message_builders import intent_message
+
+STAGES = {
+    "emg": lambda device: keys.sensor(device, keys.Modality.EMG),
+    "features": keys.features,
+    "learners": keys.learners,
+    "intent": keys.intent,
+    "oracle": keys.oracle_status,
+    "command": keys.motor_command,
+}
+
+
+def open_session(config_path: str) -> zenoh.Session:
+    return zenoh.open(zenoh.Config.from_file(config_path))
+
+
+def connect(args: argparse.Namespace) -> dict[str, Any]:
+    try:
+        with open_session(args.config):
+            return {"connected": True}
+    except zenoh.ZError as error:
+        return {"connected": False, "error": str(error)[:200]}
+
+
+def ready(args: argparse.Namespace) -> dict[str, Any]:
+    wanted = [keys.alive(args.device, name) for name in args.services.split(",")]
+    with open_session(args.config) as session:
+        try:
+            wait_for_presence(session, wanted, timeout_s=60.0)
+        except PresenceTimeoutError as error:
+            return {"ready": False, "error": str(error)}
+    return {"ready": True}
+
+
+def watch(args: argparse.Namespace) -> dict[str, Any]:
+    arrivals: dict[str, list[tuple[float, dict[str, Any]]]] = defaultdict(list)
+    lock = threading.Lock()
+
+    def receiver(stage: str) -> Any:
+        def receive(sample: zenoh.Sample) -> None:
+            now = time.monotonic()
+            message = json.loads(sample.payload.to_bytes())
+            with lock:
+                arrivals[stage].append((now, message))
+
+        return receive
+
+    with open_session(args.config) as session:
+        subscribers = [
+            session.declare_subscriber(key_of(args.device), receiver(stage))
+            for stage, key_of in STAGES.items()
+        ]
+        time.sleep(args.seconds)
+        for subscriber in subscribers:
+            subscriber.undeclare()  # type: ignore[no-untyped-call]
+    with lock:
+        seen = {stage: list(values) for stage, values in arrivals.items()}
+    rates = {}
+    for stage in STAGES:
+        values = seen.get(stage, [])
+        span = values[-1][0] - values[0][0] if len(values) > 1 else 0.0
+        rates[stage] = (len(values) - 1) / span if span > 0 else 0.0
+    # Sensor → motor: a command's arrival minus the arrival of the last EMG sample of its
+    # tick (both seen here, through the same router: the hops to this monitor cancel out
+    # to within the EMG's own path).
+    emg_arrival: dict[int, float] = {}
+    for arrived, message in seen.get("emg", []):
+        emg_arrival[message["sensor_time_ns"]] = arrived
+    emg_times = sorted(emg_arrival)
+    latencies = []
+    for arrived, message in seen.get("command", []):
+        if message["source"] != "classifier":
+            continue
+        index = _last_at_or_before(emg_times, message["sensor_time_ns"])
+        if index is not None:
+            latencies.append((arrived - emg_arrival[emg_times[index]]) * 1e3)
+    return {
+        "hz": rates,
+        "end_to_end_ms": sorted(latencies),
+        "end_to_end_p50_ms": statistics.median(latencies) if latencies else None,
+    }
+
+
+def _last_at_or_before(times: list[int], time_ns: int) -> int | None:
+    index = bisect.bisect_right(times, time_ns) - 1
+    return index if index >= 0 else None
+
+
+def forge(args: argparse.Namespace) -> dict[str, Any]:
+    device = args.device
+    press = encode(Override(device=device, seq=0, pressed=True, wall_time_ns=time.time_ns()))
+    forged = {
+        keys.override(device): press,
+        keys.therapist_override(device): press,
+        keys.config(device): encode(DeviceConfig(device=device, config_version=999)),
+        keys.intent(device): encode(intent_message(seq=0, device=device)),
+        keys.motor_command(device): b'{"forged": true}',
+    }
+    seen: list[tuple[str, bytes]] = []
+    sources: set[str] = set()
+
+    def witness_sample(sample: zenoh.Sample) -> None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        seen.append((key, payload))
+        if key == keys.motor_command(device):
+            source = json.loads(payload).get("source")
+            if source is not None:
+                sources.add(source)
+
+    with open_session(args.config) as writer, open_session(args.config) as witness:
+        subscriber = witness.declare_subscriber(keys.everything(device), witness_sample)
+        time.sleep(0.5)
+        deadline = time.monotonic() + 1.5
+        while time.monotonic() < deadline:
+            for key, payload in forged.items():
+                writer.put(key, payload)
+            time.sleep(0.01)
+        time.sleep(0.3)
+        subscriber.undeclare()  # type: ignore[no-untyped-call]
+    through = sorted({key for key, payload in list(seen) if forged.get(key) == payload})
+    return {"let_through": through, "witnessed": len(seen), "command_sources": sorted(sources)}
+
+
+def commands(args: argparse.Namespace) -> dict[str, Any]:
+    received: list[tuple[float, str]] = []
+
+    def receive(sample: zenoh.Sample) -> None:
+        received.append((time.time(), json.loads(sample.payload.to_bytes())["source"]))
+
+    with open_session(args.config) as session:
+        subscriber = session.declare_subscriber(keys.motor_command(args.device), receive)
+        print(json.dumps({"ready": True}), flush=True)
+        time.sleep(args.seconds)
+        subscriber.undeclare()  # type: ignore[no-untyped-call]
+    return {"commands": list(received)}
+
+
+def threshold(args: argparse.Namespace) -> dict[str, Any]:
+    headers = {"Authorization": f"Bearer {args.token}"}
+    with httpx.Client(verify=args.ca, headers=headers, timeout=20.0) as client:
+        url = f"{args.url}/api/devices/{args.device}"
+        before = client.get(f"{url}/config").json()
+        changed = client.put(f"{url}/thresholds", json={"relax": 0.5, "open": 0.6, "close": 0.55})
+        after = client.get(f"{url}/config").json()
+        refused_plain = _plain_http_refused(args.url)
+    return {
+        "status": changed.status_code,
+        "answer": changed.json(),
+        "before": before,
+        "after": after,
+        "plain_http_refused": refused_plain,
+    }
+
+
+def _plain_http_refused(url: str) -> bool:
+    try:
+        httpx.get(url.replace("https://", "http://"), timeout=5.0)
+    except httpx.HTTPError:
+        return True
+    return False
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m tests.deployment.probe")
+    commands_of = parser.add_subparsers(dest="command", required=True)
+    for name in ("connect", "watch", "forge", "commands"):
+        sub = commands_of.add_parser(name)
+        sub.add_argument("config")
+        if name != "connect":
+            sub.add_argument("device")
+        if name in ("watch", "commands"):
+            sub.add_argument("seconds", type=float)
+    sub = commands_of.add_parser("ready")
+    for name in ("config", "device", "services"):
+        sub.add_argument(name)
+    sub = commands_of.add_parser("threshold")
+    for name in ("url", "ca", "token", "device"):
+        sub.add_argument(name)
+    args = parser.parse_args(argv)
+    run = {
+        "connect": connect, "watch": watch, "forge": forge, "commands": commands,
+        "threshold": threshold, "ready": ready,
+    }[args.command]  # fmt: skip
+    print(json.dumps(run(args)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
