@@ -122,6 +122,14 @@ class MotorSafety:
         return len(self._held)
 
     @property
+    def watchdog_deadline_ns(self) -> int | None:
+        """When the wall-time watchdog holds the motor unless a fresh intent comes first
+        (None: it holds already, or no intent came yet)."""
+        if not self._fresh or self._last_received_ns is None:
+            return None
+        return self._last_received_ns + self.settings.watchdog_timeout_ns
+
+    @property
     def sensor_time_ns(self) -> int:
         """The newest sensor time this device's inputs have shown (0 before any)."""
         times = [t for t in (self._latest_feature_time_ns, self._last_sensor_time_ns) if t]

@@ -286,9 +286,16 @@ class MotorBridge:
         period_ns = round(1e9 / self._settings.state_rate_hz)
         self._next_state_ns = self._clock_ns()
 
-        def wake_s(_bridges: Sequence[DeviceBridge]) -> float:
-            # At least once per state period, so the watchdog is never late by more.
-            return max(self._next_state_ns - self._clock_ns(), 0) / 1e9
+        def wake_s(bridges: Sequence[DeviceBridge]) -> float:
+            # At the next state, or at a watchdog's deadline if that comes first: a lost
+            # link holds the motor at its timeout, not up to a state period later.
+            deadlines = [
+                deadline
+                for bridge in bridges
+                if (deadline := bridge.safety.watchdog_deadline_ns) is not None
+            ]
+            wake_ns = min([self._next_state_ns, *(d + 1 for d in deadlines)])
+            return max(wake_ns - self._clock_ns(), 0) / 1e9
 
         def step(bridges: Sequence[DeviceBridge]) -> None:
             self._step(bridges, period_ns)

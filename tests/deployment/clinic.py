@@ -132,8 +132,8 @@ class Deployment:
             "--mode", "client", "--connect", self.endpoint(host), "--zenoh-config", str(config),
             "--device", DEVICE, *arguments,
         ]  # fmt: skip
-        log = (self.logs / f"{name}.log").open("ab")
-        self.clinic.run(host, argv, log=log, env={**_clean_environment(), **(env or {})})
+        with (self.logs / f"{name}.log").open("ab") as log:  # the child keeps its own copy
+            self.clinic.run(host, argv, log=log, env={**_clean_environment(), **(env or {})})
 
     def probe(self, host: str, *arguments: str, timeout_s: float = 90.0) -> dict[str, Any]:
         argv = [sys.executable, "-m", "tests.deployment.probe", *arguments]
@@ -149,8 +149,8 @@ class Deployment:
     def start(self) -> dict[str, Path]:
         """Every machine, in the order ``orthosis up`` uses; the clients' configs."""
         self.clinic.build()
-        router_log = (self.logs / "zenohd.log").open("ab")
-        self.clinic.run("router", [self.zenohd, "-c", str(self.router_config())], log=router_log)
+        with (self.logs / "zenohd.log").open("ab") as log:
+            self.clinic.run("router", [self.zenohd, "-c", str(self.router_config())], log=log)
         service = self.tls.issue("service", "orthosis-service")
         control = self.tls.issue("control", "orthosis-control")
         monitor = self.tls.issue("monitor", "orthosis-monitor")
@@ -301,6 +301,7 @@ def run_clinic(work: Path, zenohd: str) -> dict[str, Any]:
         },
         **cut,
         "end_to_end_p50_ms": watched["end_to_end_p50_ms"],
+        "end_to_end_p99_ms": watched["end_to_end_p99_ms"],
     }
 
 

@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import argparse
-import bisect
 import json
 import statistics
 import sys
@@ -30,8 +29,10 @@ from orthosis.wire.messages import DeviceConfig, Override, encode
 from orthosis_services.bus import PresenceTimeoutError, wait_for_presence
 from tests.message_builders import intent_message
 
+TICK_NS = 10_000_000
 STAGES = {
     "emg": lambda device: keys.sensor(device, keys.Modality.EMG),
+    "sensors": keys.sensors,  # every modality: the tick's last reading starts its latency
     "features": keys.features,
     "learners": keys.learners,
     "intent": keys.intent,
@@ -86,34 +87,30 @@ def watch(args: argparse.Namespace) -> dict[str, Any]:
     with lock:
         seen = {stage: list(values) for stage, values in arrivals.items()}
     rates = {}
-    for stage in STAGES:
+    for stage in STAGES.keys() - {"sensors"}:
         values = seen.get(stage, [])
         span = values[-1][0] - values[0][0] if len(values) > 1 else 0.0
         rates[stage] = (len(values) - 1) / span if span > 0 else 0.0
-    # Sensor → motor: a command's arrival minus the arrival of the last EMG sample of its
-    # tick (both seen here, through the same router: the hops to this monitor cancel out
-    # to within the EMG's own path).
-    emg_arrival: dict[int, float] = {}
-    for arrived, message in seen.get("emg", []):
-        emg_arrival[message["sensor_time_ns"]] = arrived
-    emg_times = sorted(emg_arrival)
+    # Sensor → motor: a command's arrival minus the arrival of the last sensor reading of its
+    # tick (the reading that completed it), both seen here through the same router: the
+    # hops to this monitor cancel out to within the reading's own path.
+    completed: dict[int, float] = {}  # tick (its sensor time, 10 ms slots) → last arrival
+    for arrived, message in seen.get("sensors", []):
+        tick = -(-message["sensor_time_ns"] // TICK_NS)  # the tick a reading belongs to
+        completed[tick] = max(completed.get(tick, arrived), arrived)
     latencies = []
     for arrived, message in seen.get("command", []):
-        if message["source"] != "classifier":
-            continue
-        index = _last_at_or_before(emg_times, message["sensor_time_ns"])
-        if index is not None:
-            latencies.append((arrived - emg_arrival[emg_times[index]]) * 1e3)
+        tick = -(-message["sensor_time_ns"] // TICK_NS)
+        if message["source"] == "classifier" and tick in completed:
+            latencies.append((arrived - completed[tick]) * 1e3)
     return {
         "hz": rates,
         "end_to_end_ms": sorted(latencies),
         "end_to_end_p50_ms": statistics.median(latencies) if latencies else None,
+        "end_to_end_p99_ms": statistics.quantiles(latencies, n=100)[98]
+        if len(latencies) >= 2
+        else None,
     }
-
-
-def _last_at_or_before(times: list[int], time_ns: int) -> int | None:
-    index = bisect.bisect_right(times, time_ns) - 1
-    return index if index >= 0 else None
 
 
 def forge(args: argparse.Namespace) -> dict[str, Any]:

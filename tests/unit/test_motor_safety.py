@@ -91,6 +91,18 @@ def test_wall_time_watchdog_holds_and_the_next_intent_releases(safety: MotorSafe
     assert kinds(resumed) == ["watchdog_release"]
 
 
+def test_the_watchdog_deadline_is_where_the_tick_holds(safety: MotorSafety) -> None:
+    # The service wakes at this deadline, so a lost link holds at the timeout exactly.
+    before = safety.watchdog_deadline_ns
+    send(safety, intent_message(1, Intent.OPEN), 7 * MS)
+    deadline = safety.watchdog_deadline_ns
+    assert before is None  # nothing to watch before the first intent
+    assert deadline == 7 * MS + TIMEOUT
+    assert only(safety.tick(deadline)).decision is None
+    assert only(safety.tick(deadline + 1)).decision is not None
+    assert safety.watchdog_deadline_ns is None  # held: nothing left to expire
+
+
 def test_sensor_time_watchdog_holds_when_features_run_ahead(safety: MotorSafety) -> None:
     send(safety, intent_message(1, Intent.OPEN, sensor_time_ns=1_000 * MS), 0)
     assert safety.features(1_000 * MS + TIMEOUT).decision is None
