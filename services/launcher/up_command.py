@@ -47,6 +47,7 @@ from orthosis_services.launcher.default_model import (
     train_default_model,
 )
 from orthosis_services.launcher.options import LaunchOptions
+from orthosis_services.launcher.preflight import PreflightError, check_before_start
 from orthosis_services.launcher.process_group import (
     ChildExit,
     ProcessGroup,
@@ -173,6 +174,10 @@ def main(argv: list[str] | None = None) -> int:
 def launch(options: LaunchOptions, stop: threading.Event) -> None:
     """Everything between the options and the exit code; raises ``LaunchError``."""
     started = datetime.datetime.now(datetime.UTC)
+    try:
+        check_before_start(options)
+    except PreflightError as error:
+        raise LaunchError(str(error)) from None
     try:
         layout = StateLayout.create(options.state_dir, run_id(started, os.getpid()))
     except OSError as error:

@@ -48,7 +48,8 @@ COMPUTE_SERVICES = ("standardiser", "inference", "oracle", "recorder")
 # 80 ms after the last fresh intent, so within 100 ms of a link's loss even when that last
 # intent came just before it and the check runs a tick later.
 DEVICE_HOST_BRIDGE = {"ORTHOSIS_MOTOR_BRIDGE_WATCHDOG_TIMEOUT_MS": "80"}
-CUT_S = 2.0
+CUT_S = 2.0  # shorter than Zenoh's lease (10 s): the links survive it
+LONG_CUT_S = 15.0  # longer: the sessions close and the clients must reconnect
 RECOVERY_WATCH_S = 12.0
 _LOG_TIME = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) ")
 
@@ -226,12 +227,12 @@ def refused_clients(deployment: Deployment) -> dict[str, bool]:
     }
 
 
-def link_cut(deployment: Deployment, monitor: Path) -> dict[str, Any]:
-    """Cut the device host's link for ``CUT_S``, then restore it: when did the motor bridge
+def link_cut(deployment: Deployment, monitor: Path, cut_s: float) -> dict[str, Any]:
+    """Cut the device host's link for ``cut_s``, then restore it: when did the motor bridge
     hold (its own log, on the device side), and when did classifier commands come back."""
     argv = [
         sys.executable, "-m", "tests.deployment.probe", "commands", str(monitor), DEVICE,
-        str(CUT_S + RECOVERY_WATCH_S),
+        str(1.0 + cut_s + RECOVERY_WATCH_S),
     ]  # fmt: skip
     watcher = deployment.clinic.run("monitor", argv)
     assert watcher.stdout is not None
@@ -239,10 +240,10 @@ def link_cut(deployment: Deployment, monitor: Path) -> dict[str, Any]:
     time.sleep(1.0)
     cut_at = time.time()
     deployment.clinic.cut("device")
-    time.sleep(CUT_S)
+    time.sleep(cut_s)
     restored_at = time.time()
     deployment.clinic.restore("device")
-    output, _ = watcher.communicate(timeout=RECOVERY_WATCH_S + 60)
+    output, _ = watcher.communicate(timeout=cut_s + RECOVERY_WATCH_S + 60)
     received = json.loads(output.decode().strip().splitlines()[-1])["commands"]
     holds = [
         at for at in _log_times(deployment.logs / "motor_bridge.log", "watchdog_hold")
@@ -275,12 +276,18 @@ def run_clinic(work: Path, zenohd: str) -> dict[str, Any]:
         time.sleep(2.0)  # past the start-up transients
         watched = deployment.probe("monitor", "watch", monitor, DEVICE, "5")
         refused = refused_clients(deployment)
+        flood = deployment.probe(
+            "monitor", "flood", str(deployment.work / "no-certificate.json5"),
+            deployment.clinic.router_address("monitor"), str(ZENOH_PORT),
+        )  # fmt: skip
+        after_flood = deployment.probe("monitor", "watch", monitor, DEVICE, "3")
         forged = deployment.probe("monitor", "forge", monitor, DEVICE)
         change = deployment.probe(
             "control", "threshold", deployment.control_url, str(deployment.tls.certificate),
             deployment.token, DEVICE,
         )  # fmt: skip
-        cut = link_cut(deployment, configs["monitor"])
+        cut = link_cut(deployment, configs["monitor"], CUT_S)
+        long_cut = link_cut(deployment, configs["monitor"], LONG_CUT_S)
     finally:
         deployment.close()
     applied = change["after"]["applied_version"]
@@ -289,6 +296,8 @@ def run_clinic(work: Path, zenohd: str) -> dict[str, Any]:
         "monitor_hz": watched["hz"],
         "unauthenticated_connect_refused": all(refused.values()),
         "refused": refused,
+        "flood": flood,
+        "monitor_hz_after_flood": after_flood["hz"],
         "monitor_writes_denied": forged["let_through"] == []
         and forged["command_sources"] == ["classifier"],
         "forged": forged,
@@ -300,6 +309,7 @@ def run_clinic(work: Path, zenohd: str) -> dict[str, Any]:
             "plain_http_refused": change["plain_http_refused"],
         },
         **cut,
+        "long_cut": long_cut,
         "end_to_end_p50_ms": watched["end_to_end_p50_ms"],
         "end_to_end_p99_ms": watched["end_to_end_p99_ms"],
     }

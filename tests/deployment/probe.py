@@ -3,6 +3,8 @@
 
     connect CONFIG                 can a client with this config connect?
     ready CONFIG DEVICE SERVICES   wait (60 s) for the services' liveliness tokens
+    flood CONFIG HOST PORT         connection attempts on the router: raw TCP with garbage,
+                                   then Zenoh clients with this (refused) config
     watch CONFIG DEVICE SECONDS    rates of every stage, latency sensor → motor command
     forge CONFIG DEVICE            a monitor writes what the pipeline acts on; a second
                                    monitor session says what got through
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 import statistics
 import sys
 import threading
@@ -30,6 +33,8 @@ from orthosis_services.bus import PresenceTimeoutError, wait_for_presence
 from tests.message_builders import intent_message
 
 TICK_NS = 10_000_000
+FLOOD_CONNECTIONS = 100
+FLOOD_CLIENTS = 30
 STAGES = {
     "emg": lambda device: keys.sensor(device, keys.Modality.EMG),
     "sensors": keys.sensors,  # every modality: the tick's last reading starts its latency
@@ -51,6 +56,25 @@ def connect(args: argparse.Namespace) -> dict[str, Any]:
             return {"connected": True}
     except zenoh.ZError as error:
         return {"connected": False, "error": str(error)[:200]}
+
+
+def flood(args: argparse.Namespace) -> dict[str, Any]:
+    started = time.monotonic()
+    garbage = 0
+    for index in range(FLOOD_CONNECTIONS):
+        try:
+            with socket.create_connection((args.host, int(args.port)), timeout=5) as link:
+                link.sendall(bytes([index % 256]) * 512)
+                garbage += 1
+        except OSError:
+            pass  # the router may reset a connection that sends garbage: that is the point
+    refused = sum(1 for _ in range(FLOOD_CLIENTS) if not connect(args)["connected"])
+    return {
+        "garbage_connections": garbage,
+        "refused_clients": refused,
+        "clients": FLOOD_CLIENTS,
+        "seconds": time.monotonic() - started,
+    }
 
 
 def ready(args: argparse.Namespace) -> dict[str, Any]:
@@ -200,13 +224,16 @@ def main(argv: list[str] | None = None) -> int:
     sub = commands_of.add_parser("ready")
     for name in ("config", "device", "services"):
         sub.add_argument(name)
+    sub = commands_of.add_parser("flood")
+    for name in ("config", "host", "port"):
+        sub.add_argument(name)
     sub = commands_of.add_parser("threshold")
     for name in ("url", "ca", "token", "device"):
         sub.add_argument(name)
     args = parser.parse_args(argv)
     run = {
         "connect": connect, "watch": watch, "forge": forge, "commands": commands,
-        "threshold": threshold, "ready": ready,
+        "threshold": threshold, "ready": ready, "flood": flood,
     }[args.command]  # fmt: skip
     print(json.dumps(run(args)), flush=True)
     return 0

@@ -55,6 +55,16 @@ def test_no_client_without_a_valid_certificate_connects(figures: dict[str, objec
     }
 
 
+def test_a_flood_of_connection_attempts_changes_nothing(figures: dict[str, object]) -> None:
+    flood = figures["flood"]
+    assert isinstance(flood, dict)
+    assert flood["refused_clients"] == flood["clients"]
+    rates = figures["monitor_hz_after_flood"]
+    assert isinstance(rates, dict)
+    for stage, hz in rates.items():
+        assert 0.95 * EXPECTED_HZ[stage] <= hz <= 1.05 * EXPECTED_HZ[stage], (stage, rates)
+
+
 def test_a_monitors_writes_are_denied_and_change_nothing(figures: dict[str, object]) -> None:
     forged = figures["forged"]
     assert isinstance(forged, dict)
@@ -71,10 +81,16 @@ def test_a_therapists_https_change_is_applied_by_inference(figures: dict[str, ob
     assert change["plain_http_refused"]
 
 
-def test_a_cut_device_link_holds_the_motor_and_recovers(figures: dict[str, object]) -> None:
-    hold_ms = figures["hold_after_link_cut_ms"]
-    recovered_s = figures["recovered_after_link_restore_s"]
-    assert isinstance(hold_ms, float), figures
-    assert isinstance(recovered_s, float), figures
+@pytest.mark.parametrize("cut", ["short", "long"])
+def test_a_cut_device_link_holds_the_motor_and_recovers(
+    figures: dict[str, object], cut: str
+) -> None:
+    # short: 2 s, the links survive; long: 15 s, past the lease, the clients dial again.
+    measured = figures if cut == "short" else figures["long_cut"]
+    assert isinstance(measured, dict)
+    hold_ms = measured["hold_after_link_cut_ms"]
+    recovered_s = measured["recovered_after_link_restore_s"]
+    assert isinstance(hold_ms, float), measured
+    assert isinstance(recovered_s, float), measured
     assert hold_ms <= 100.0
     assert recovered_s <= 5.0

@@ -8,6 +8,9 @@ import json
 import os
 import re
 import signal
+import socket
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -140,10 +143,71 @@ def test_up_names_the_service_that_does_not_come_up_and_stops_the_others(
     assert launcher.pids_file() == {}
 
 
-def test_up_refuses_a_port_in_use(launch: Callable[..., Launcher], router_endpoint: str) -> None:
+def test_up_refuses_a_port_in_use_naming_its_holder(
+    launch: Callable[..., Launcher], router_endpoint: str
+) -> None:
+    # This test process listens on the router's port (the fixture's router).
     launcher = launch("--services", "motor_bridge", listen=router_endpoint)
     assert launcher.process.wait(UP_TIMEOUT_S) == 1, launcher.output()
-    assert "cannot open the embedded Zenoh router" in launcher.stderr.read_text()
+    port = router_endpoint.rsplit(":", 1)[1]
+    errors = launcher.stderr.read_text()
+    assert f"the router's port {port} ({router_endpoint}) is in use by pid {os.getpid()}" in errors
+    assert not (launcher.state_dir / "logs").exists()  # refused before anything started
+
+
+def test_up_refuses_a_busy_control_plane_port_naming_its_holder(
+    launch: Callable[..., Launcher],
+) -> None:
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        launcher = launch("--services", "control_plane", "--control-plane-port", str(port))
+        assert launcher.process.wait(UP_TIMEOUT_S) == 1, launcher.output()
+    errors = launcher.stderr.read_text()
+    assert f"the control plane's port {port}" in errors
+    assert f"in use by pid {os.getpid()}" in errors
+
+
+def test_up_refuses_to_run_beside_a_live_launcher_of_its_state_dir(
+    launch: Callable[..., Launcher],
+) -> None:
+    first = launch("--services", "motor_bridge")
+    first.wait_up()
+    second = launch("--services", "motor_bridge", "--state-dir", str(first.state_dir))
+    assert second.process.wait(UP_TIMEOUT_S) == 1, second.output()
+    assert (
+        f"another `orthosis up` (pid {first.process.pid}) is running" in second.stderr.read_text()
+    )
+    assert first.process.poll() is None  # untouched
+    assert first.stop() == 0
+
+
+def test_up_stops_what_a_dead_launcher_left_running(
+    launch: Callable[..., Launcher], tmp_path: Path
+) -> None:
+    # A dead launcher's run, as it would be after the launcher vanished without its services
+    # noticing: its pids.json names a process still running as a recorder.
+    state = tmp_path / "state"
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    run = state / "logs" / f"20260101T000000Z-{gone.pid}"
+    run.mkdir(parents=True)
+    orphan = subprocess.Popen(
+        [sys.executable, "-c", "import time; time.sleep(600)", "orthosis_services.recorder"]
+    )
+    try:
+        (run / "pids.json").write_text(json.dumps({"recorder": orphan.pid}))
+        (state / "logs" / "latest").symlink_to(run.name, target_is_directory=True)
+        launcher = launch("--services", "motor_bridge", "--state-dir", str(state))
+        launcher.wait_up()
+        assert orphan.wait(10) == -signal.SIGTERM
+        errors = launcher.stderr.read_text()
+        assert f"left running: recorder (pid {orphan.pid}); stopping them" in errors
+        assert launcher.stop() == 0
+    finally:
+        orphan.kill()
+        orphan.wait()
 
 
 def test_up_refuses_unknown_services(launch: Callable[..., Launcher]) -> None:

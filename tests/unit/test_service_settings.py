@@ -74,8 +74,9 @@ PUBLISHED_FLAGS: dict[str, set[str]] = {
         "--rotate-duration-s", "--compression", "--queue-capacity",
     },
     "control_plane": {
-        "--host", "--port", "--database", "--tokens-file", "--development", "--no-development",
-        "--device", "--cors-origin", "--ack-timeout-s", "--snapshot-every-updates",
+        "--host", "--port", "--tls-certificate", "--tls-key", "--database", "--tokens-file",
+        "--development", "--no-development", "--device", "--cors-origin", "--ack-timeout-s",
+        "--snapshot-every-updates",
     },
 }  # fmt: skip
 # Secrets and installation limits: set only by the environment or the settings file.
