@@ -3,10 +3,13 @@ fields it is about."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 
 from orthosis.intents import Intent
-from orthosis.wire.messages import IntentMessage
+from orthosis.wire import keys
+from orthosis.wire.messages import DeviceConfig, IntentMessage, Override, encode
+from orthosis.wire.tick_batches import BatchItem, encode_batch
 
 MS = 1_000_000
 
@@ -30,3 +33,20 @@ def intent_message(
         model_version=model_version,
         config_version=0,
     )
+
+
+def forged_writes(device: str) -> dict[str, bytes]:
+    """What an intruder on the bus would put to move ``device``'s motor or change what the
+    pipeline does, by key: both overrides pressed, a config of version 999, an intent (alone
+    and in a batch), a motor command, the simulated button."""
+    intent = encode(intent_message(seq=0, device=device))
+    press = encode(Override(device=device, seq=0, pressed=True, wall_time_ns=time.time_ns()))
+    return {
+        keys.override(device): press,
+        keys.therapist_override(device): press,
+        keys.config(device): encode(DeviceConfig(device=device, config_version=999)),
+        keys.intent(device): intent,
+        keys.batch("intent", "inference"): encode_batch([BatchItem(device, "intent", intent)]),
+        keys.motor_command(device): b'{"forged": true}',
+        keys.simulation_button(device): b'{"pressed": true}',
+    }

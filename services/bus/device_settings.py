@@ -1,5 +1,7 @@
 """The ``devices`` setting every service has: one or more device ids, from repeated
-``--device`` flags or a comma-separated environment value, each checked, none twice."""
+``--device`` flags or a comma-separated environment value, each checked, none twice; and the
+``key_expressions`` filter of the services that read whatever a monitor could (recorder,
+Foxglove bridge): each under ``orthosis/``."""
 
 from __future__ import annotations
 
@@ -8,7 +10,7 @@ from typing import Annotated, Any
 from pydantic import AfterValidator, BeforeValidator, Field
 from pydantic_settings import NoDecode
 
-from orthosis.wire.keys import check_device_id
+from orthosis.wire.keys import ROOT, check_device_id
 
 
 def split_comma_list(value: Any) -> Any:
@@ -34,4 +36,16 @@ DeviceIds = Annotated[
     BeforeValidator(split_comma_list),
     Field(min_length=1),
     AfterValidator(check_devices),
+]
+
+
+def check_under_root(value: list[str]) -> list[str]:
+    for expression in value:
+        if not expression.startswith(f"{ROOT}/"):
+            raise ValueError(f"key expression {expression!r} is not under {ROOT}/")
+    return value
+
+
+KeyExpressions = Annotated[
+    list[str], NoDecode, BeforeValidator(split_comma_list), AfterValidator(check_under_root)
 ]

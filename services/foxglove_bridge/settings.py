@@ -3,14 +3,18 @@ variables, a ``--settings-file`` (dotenv), then these defaults."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated
 
 from pydantic import AfterValidator, BeforeValidator, Field, field_validator
 from pydantic_settings import NoDecode, SettingsConfigDict
 
 from orthosis.wire import keys
 from orthosis.wire.topic_schemas import TOPIC_SCHEMAS
-from orthosis_services.bus.device_settings import check_devices, split_comma_list
+from orthosis_services.bus.device_settings import (
+    KeyExpressions,
+    check_devices,
+    split_comma_list,
+)
 from orthosis_services.bus.service_settings import (
     DeviceServiceSettings,
     cli_flag,
@@ -37,7 +41,7 @@ class FoxgloveBridgeSettings(DeviceServiceSettings):
         description="serve every topic of this device; none: every device (orthosis/**)",
         json_schema_extra=cli_flag("--device", metavar="ID"),
     )
-    key_expressions: Annotated[list[str], NoDecode] = Field(
+    key_expressions: KeyExpressions = Field(
         default_factory=list,
         description="serve only what this names (e.g. orthosis/d1/sensors/*); none: every "
         "topic of the devices",
@@ -70,17 +74,10 @@ class FoxgloveBridgeSettings(DeviceServiceSettings):
         json_schema_extra=environment_only(),
     )
 
-    @field_validator("key_expressions", mode="before")
-    @classmethod
-    def _split(cls, value: Any) -> Any:
-        return split_comma_list(value)
-
     @field_validator("key_expressions")
     @classmethod
     def _per_device_keys(cls, value: list[str]) -> list[str]:
-        for expression in value:
-            if not expression.startswith(f"{keys.ROOT}/"):
-                raise ValueError(f"key expression {expression!r} is not under {keys.ROOT}/")
+        for expression in value:  # under orthosis/ already (KeyExpressions)
             if expression.split("/")[1].startswith("@"):
                 raise ValueError(
                     f"key expression {expression!r} names no device: the bridge serves the "

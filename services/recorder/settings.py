@@ -4,15 +4,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Literal
 
-from pydantic import Field, field_validator, model_validator
-from pydantic_settings import NoDecode, SettingsConfigDict
+from pydantic import Field, model_validator
+from pydantic_settings import SettingsConfigDict
 
 from orthosis.wire import keys
 from orthosis.wire.tick_batches import STREAM_OF_TOPIC, STREAMS
 from orthosis.wire.topic_schemas import TOPIC_SCHEMAS
-from orthosis_services.bus.device_settings import split_comma_list
+from orthosis_services.bus.device_settings import KeyExpressions
 from orthosis_services.bus.service_settings import (
     DeviceServiceSettings,
     cli_flag,
@@ -26,7 +26,7 @@ class RecorderSettings(DeviceServiceSettings):
     model_config = SettingsConfigDict(env_prefix="ORTHOSIS_RECORDER_")
 
     # The devices still name the presence tokens and the file when a filter is given.
-    key_expressions: Annotated[list[str], NoDecode] = Field(
+    key_expressions: KeyExpressions = Field(
         default_factory=list,
         description="record only this (e.g. orthosis/d1/sensors/**); none: everything of the "
         "devices",
@@ -81,19 +81,6 @@ class RecorderSettings(DeviceServiceSettings):
         description="largest message payload recorded",
         json_schema_extra=environment_only(),
     )
-
-    @field_validator("key_expressions", mode="before")
-    @classmethod
-    def _split(cls, value: Any) -> Any:
-        return split_comma_list(value)
-
-    @field_validator("key_expressions")
-    @classmethod
-    def _under_root(cls, value: list[str]) -> list[str]:
-        for expression in value:
-            if not expression.startswith(f"{keys.ROOT}/"):
-                raise ValueError(f"key expression {expression!r} is not under {keys.ROOT}/")
-        return value
 
     def subscriptions(self) -> list[str]:
         """What to subscribe to: the filter, or everything of each device — its streams in the

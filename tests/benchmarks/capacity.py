@@ -53,6 +53,7 @@ from orthosis.wire import keys
 from orthosis.wire.messages import IntentMessage, MotorCommandMessage, decode
 from orthosis.wire.tick_batches import decode_batch
 from orthosis_services.bus import wait_for_presence
+from orthosis_services.launcher.bus_access import MONITOR_CONFIG_NAME
 from orthosis_services.launcher.service_plan import SERVICES
 from orthosis_services.recordings.mcap_reader import read_mcap
 from tests.benchmarks.pipeline_latency import in_process_baseline
@@ -178,7 +179,7 @@ def run_step(devices: int, args: argparse.Namespace, model: Path, work: Path) ->
     try:
         wait_up(stdout, launcher, timeout_s=120 + devices)
         # As a monitor would: the read-only credentials the launcher wrote.
-        with zenoh.open(zenoh.Config.from_file(str(state / "zenoh-monitor.json5"))) as session:
+        with zenoh.open(zenoh.Config.from_file(str(state / MONITOR_CONFIG_NAME))) as session:
             services = [s for s in SERVICES if s != "device_emulator" or args.source == "emulator"]
             wanted = [keys.alive(name, service) for name in names for service in services]
             wait_for_presence(session, wanted, timeout_s=60)

@@ -276,8 +276,9 @@ def run_clinic(work: Path, zenohd: str) -> dict[str, Any]:
         time.sleep(2.0)  # past the start-up transients
         watched = deployment.probe("monitor", "watch", monitor, DEVICE, "5")
         refused = refused_clients(deployment)
+        without_certificate = deployment.client_config("flood", "monitor", None)
         flood = deployment.probe(
-            "monitor", "flood", str(deployment.work / "no-certificate.json5"),
+            "monitor", "flood", str(without_certificate),
             deployment.clinic.router_address("monitor"), str(ZENOH_PORT),
         )  # fmt: skip
         after_flood = deployment.probe("monitor", "watch", monitor, DEVICE, "3")

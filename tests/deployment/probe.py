@@ -28,9 +28,8 @@ import httpx
 import zenoh
 
 from orthosis.wire import keys
-from orthosis.wire.messages import DeviceConfig, Override, encode
 from orthosis_services.bus import PresenceTimeoutError, wait_for_presence
-from tests.message_builders import intent_message
+from tests.message_builders import forged_writes
 
 TICK_NS = 10_000_000
 FLOOD_CONNECTIONS = 100
@@ -139,14 +138,7 @@ def watch(args: argparse.Namespace) -> dict[str, Any]:
 
 def forge(args: argparse.Namespace) -> dict[str, Any]:
     device = args.device
-    press = encode(Override(device=device, seq=0, pressed=True, wall_time_ns=time.time_ns()))
-    forged = {
-        keys.override(device): press,
-        keys.therapist_override(device): press,
-        keys.config(device): encode(DeviceConfig(device=device, config_version=999)),
-        keys.intent(device): encode(intent_message(seq=0, device=device)),
-        keys.motor_command(device): b'{"forged": true}',
-    }
+    forged = forged_writes(device)
     seen: list[tuple[str, bytes]] = []
     sources: set[str] = set()
 
@@ -159,7 +151,10 @@ def forge(args: argparse.Namespace) -> dict[str, Any]:
                 sources.add(source)
 
     with open_session(args.config) as writer, open_session(args.config) as witness:
-        subscriber = witness.declare_subscriber(keys.everything(device), witness_sample)
+        subscribers = [
+            witness.declare_subscriber(key_expr, witness_sample)
+            for key_expr in (keys.everything(device), keys.batches("intent"))
+        ]
         time.sleep(0.5)
         deadline = time.monotonic() + 1.5
         while time.monotonic() < deadline:
@@ -167,7 +162,8 @@ def forge(args: argparse.Namespace) -> dict[str, Any]:
                 writer.put(key, payload)
             time.sleep(0.01)
         time.sleep(0.3)
-        subscriber.undeclare()  # type: ignore[no-untyped-call]
+        for subscriber in subscribers:
+            subscriber.undeclare()  # type: ignore[no-untyped-call]
     through = sorted({key for key, payload in list(seen) if forged.get(key) == payload})
     return {"let_through": through, "witnessed": len(seen), "command_sources": sorted(sources)}
 

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import zenoh
 
+from orthosis_services.launcher.bus_access import MONITOR_CONFIG_NAME
+
 UP_TIMEOUT_S = 180.0  # six interpreters importing numpy/scipy/zenoh on two cores, plus training
 STOP_TIMEOUT_S = 60.0
 
@@ -98,7 +100,7 @@ class Launcher:
 
 def monitor_config(launcher: Launcher) -> zenoh.Config:
     """The read-only client config the launcher wrote for monitors."""
-    return zenoh.Config.from_file(str(launcher.state_dir / "zenoh-monitor.json5"))
+    return zenoh.Config.from_file(str(launcher.state_dir / MONITOR_CONFIG_NAME))
 
 
 def start_launcher(

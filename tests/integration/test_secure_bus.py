@@ -4,6 +4,7 @@ change what the pipeline does. One real launcher, every service, the simulated s
 
 from __future__ import annotations
 
+import json
 import socket
 import stat
 import threading
@@ -19,20 +20,16 @@ import zenoh
 from orthosis.intents import MotorCommand
 from orthosis.wire import keys
 from orthosis.wire.messages import (
-    DeviceConfig,
     Event,
     FeatureVector,
     IntentMessage,
     MotorCommandMessage,
-    Override,
-    encode,
 )
-from orthosis.wire.tick_batches import BatchItem, encode_batch
 from orthosis_services.launcher.bus_access import MONITOR_USER
 from orthosis_services.launcher.service_plan import SERVICES
-from tests.integration.conftest import Collector, free_port
+from tests.integration.conftest import Collector, client_config, free_port
 from tests.integration.launcher_harness import Launcher, monitor_config, start_launcher
-from tests.message_builders import intent_message
+from tests.message_builders import forged_writes
 
 DEVICE = "sim1"
 # Long enough for the motor bridge to act on an override (it does at once, within a tick).
@@ -56,12 +53,9 @@ class Running:
 
     def client(self, **usrpwd: str) -> zenoh.Config:
         """A client config of the launcher's router with the given user/password, if any."""
-        config = zenoh.Config()
-        config.insert_json5("mode", '"client"')
-        config.insert_json5("connect/endpoints", f'["{self.launcher.endpoint}"]')
-        config.insert_json5("scouting/multicast/enabled", "false")
+        config = client_config(self.launcher.endpoint)
         if usrpwd:
-            config.insert_json5("transport/auth/usrpwd", str(usrpwd))
+            config.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
         return config
 
 
@@ -162,18 +156,7 @@ def test_a_monitor_writes_nothing_that_any_service_acts_on(running: Running) -> 
         ]
         commands = Collector(witness, keys.motor_command(DEVICE), MotorCommandMessage)
         commands.expect(lambda m: m.source == "classifier", what="a classifier command")
-        forged_intent = encode(intent_message(seq=0, device=DEVICE))
-        press = Override(device=DEVICE, seq=0, pressed=True, wall_time_ns=time.time_ns())
-        forged = {
-            keys.override(DEVICE): encode(press),
-            keys.therapist_override(DEVICE): encode(press),
-            keys.config(DEVICE): encode(DeviceConfig(device=DEVICE, config_version=999)),
-            keys.intent(DEVICE): forged_intent,
-            keys.batch("intent", "inference"): encode_batch(
-                [BatchItem(DEVICE, "intent", forged_intent)]
-            ),
-            keys.simulation_button(DEVICE): b'{"pressed": true}',
-        }
+        forged = forged_writes(DEVICE)
         token = writer.liveliness().declare_token(keys.alive(DEVICE, "forged"))
         deadline = time.monotonic() + WATCH_S
         while time.monotonic() < deadline:  # held, like the override that was obeyed
