@@ -321,7 +321,7 @@ def test_a_wildcard_advertises_each_key_with_its_first_message(
         def d2_intent(seq: int) -> Message:
             return intent_message(seq, device="d2")
 
-        publish_until(
+        advertised_by = publish_until(
             client, publisher, d2_intent, lambda: key in client.channels, what=f"channel {key}"
         )
         assert client.channels[key]["schemaName"] == schema_name(IntentMessage)
@@ -329,4 +329,6 @@ def test_a_wildcard_advertises_each_key_with_its_first_message(
         client.subscribe(key, subscription_id=4)
         data, sent = publish_until_served(client, publisher, 4, d2_intent, first_seq=1000)
         publisher.undeclare()  # type: ignore[no-untyped-call]
-        assert decode(IntentMessage, data.payload) in sent.values()
+        # The bridge advertises a channel before it logs the message that named it; a loaded
+        # host may run the subscription in between, so that first message may be served too.
+        assert decode(IntentMessage, data.payload) in [*advertised_by.values(), *sent.values()]
