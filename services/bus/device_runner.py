@@ -24,6 +24,7 @@ from orthosis_services.bus.query import query_into
 from orthosis_services.bus.rejections import RejectionReporter
 from orthosis_services.bus.sequence import SequenceGuard
 from orthosis_services.bus.stream_publisher import BatchSink, StreamPublisher
+from orthosis_services.bus.systemd_notify import LIVENESS
 from orthosis_services.bus.typed_subscriber import Inbox, Subscription
 
 logger = logging.getLogger(__name__)
@@ -153,6 +154,7 @@ def serve_devices(
             units.append(unit)
         start(context, units)
         stack.enter_context(Presence(session, service, devices))
+        LIVENESS.serving()
         logger.info("%s ready for devices %s", service, ", ".join(devices))
         while not stop.is_set():
             inbox.dispatch(wake_s(units))
@@ -160,4 +162,6 @@ def serve_devices(
             # One round: everything its messages caused leaves together, a batch per stream.
             batches.flush()
             reporter.flush()
+            # The thread that handles every message turned: systemd's watchdog ping may go.
+            LIVENESS.beat()
         context.join()

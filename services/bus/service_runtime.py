@@ -3,7 +3,8 @@ session opened (and always closed) by ``main()`` only, and a clean stop on SIGIN
 
 A service itself is a ``serve(session, stop)`` callable: it receives an open session, runs in
 the main thread until ``stop`` is set, and cleans up what it declared. Exit codes: 0 after a
-clean stop, 1 when the session cannot be opened or the service fails.
+clean stop, 1 when the session cannot be opened or the service fails. Under systemd its loop
+tells when it serves and that it still turns (``systemd_notify.LIVENESS``).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from orthosis_services.bus.service_settings import (
     environment_epilog,
     settings_from_args,
 )
+from orthosis_services.bus.systemd_notify import systemd_notifications
 from orthosis_services.bus.zenoh_config import (
     BUS_ENV_PREFIX,
     BusSettings,
@@ -138,7 +140,7 @@ def open_session(settings: BusSettings) -> zenoh.Session:
 def run_service(name: str, bus: BusSettings, serve: Serve) -> int:
     """Open the session, run ``serve`` until SIGINT/SIGTERM, close everything; the exit code."""
     stop = threading.Event()
-    with stop_on_signals(stop):
+    with stop_on_signals(stop), systemd_notifications(stop):  # a unit's READY=1, WATCHDOG=1
         watch_lifeline(stop)  # started by ``orthosis up``: stop when it is gone
         try:
             session = open_session(bus)

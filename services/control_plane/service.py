@@ -10,6 +10,7 @@ import uvicorn
 import zenoh
 
 from orthosis_services.bus import Presence
+from orthosis_services.bus.systemd_notify import LIVENESS
 from orthosis_services.control_plane.app import create_app
 from orthosis_services.control_plane.auth import TokenRegistry
 from orthosis_services.control_plane.errors import ControlPlaneError
@@ -19,6 +20,10 @@ from orthosis_services.control_plane.settings import ControlPlaneSettings
 logger = logging.getLogger(__name__)
 
 SERVER_POLL_S = 0.2
+
+
+async def _beat() -> None:
+    LIVENESS.beat()
 
 
 class ControlPlane:
@@ -46,6 +51,10 @@ class ControlPlane:
                 lifespan="on",
                 # Streams end within a poll of the link stopping; do not wait longer.
                 timeout_graceful_shutdown=5,
+                # Called by uvicorn's event loop about once a second (timeout 0): beats come
+                # from the loop that answers HTTP, and stop when it is stuck.
+                callback_notify=_beat,
+                timeout_notify=0,
             )
         )
         # Not the main thread: uvicorn leaves signal handling to run_service.
@@ -58,6 +67,7 @@ class ControlPlane:
             if server.started and presence is None:
                 # Ready means "answers HTTP": the launcher waits for these tokens.
                 presence = Presence(self._session, SERVICE, settings.devices)
+                LIVENESS.serving()
                 logger.info(
                     "%s listening on %s://%s:%d",
                     SERVICE, settings.scheme, settings.host, settings.port,

@@ -41,6 +41,7 @@ from orthosis_services.bus import (
     wait_for_presence,
 )
 from orthosis_services.bus.stream_publisher import BatchSink, StreamPublisher
+from orthosis_services.bus.systemd_notify import LIVENESS
 from orthosis_services.gateway.pacing import (
     AsapPacer,
     LockstepGate,
@@ -62,6 +63,9 @@ from orthosis_services.gateway.sources import (
 logger = logging.getLogger(__name__)
 
 SERVICE = "gateway"
+# While the sources run in threads of their own, or are done and the gateway lingers, the
+# main thread wakes this often (to see them end, and to beat the liveness systemd watches).
+_SUPERVISE_S = 0.1
 Outcome = Literal["running", "finished", "stopped", "failed"]
 
 
@@ -314,6 +318,7 @@ def stream_in_step(feeds: list[SensorFeed], pacer: RealtimePacer, stop: threadin
     for _time_ns, index, _number, reading in heapq.merge(
         *(readings(index, feed) for index, feed in enumerate(feeds))
     ):
+        LIVENESS.beat()  # the thread that publishes every device's readings turned
         feed = feeds[index]
         if feed.outcome != "running":
             continue
@@ -363,6 +368,7 @@ class Gateway:
                 stack.callback(streamer.close)
                 streamers.append(streamer)
             stack.enter_context(Presence(self._session, SERVICE, settings.devices))
+            LIVENESS.serving()
             logger.info("%s ready for devices %s", SERVICE, ", ".join(settings.devices))
             if not self._await_services(stop):
                 return
@@ -377,11 +383,14 @@ class Gateway:
                     thread.start()
                 for thread in threads:  # each one returns soon after ``stop`` is set
                     while thread.is_alive():
-                        thread.join(0.1)
+                        thread.join(_SUPERVISE_S)
+                        # Proves this thread only: a source may rightly block on a silent port.
+                        LIVENESS.beat()
             failed = [s.device for s in streamers if s.outcome == "failed"]
             if settings.linger and not stop.is_set():
                 logger.info("sources ended; lingering until stopped")
-                stop.wait()
+                while not stop.wait(_SUPERVISE_S):
+                    LIVENESS.beat()
         if failed:
             raise ServiceError(f"streaming failed for devices {', '.join(failed)}")
 
@@ -392,6 +401,7 @@ class Gateway:
             return True
         logger.info("waiting for %s", ", ".join(wanted))
         while not stop.is_set():
+            LIVENESS.beat()
             try:
                 wait_for_presence(self._session, wanted, timeout_s=1.0)
                 return True

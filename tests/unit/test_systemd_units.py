@@ -335,6 +335,53 @@ def test_restart_and_stop_policy(name: str) -> None:
     assert "network-online.target" in unit.words("Unit", "Wants")
 
 
+def seconds(value: str) -> float:
+    """A systemd time span as these units write it: ``2s``, ``500ms`` or bare seconds."""
+    match = re.fullmatch(r"(?P<number>\d+(?:\.\d+)?)(?P<unit>ms|s)?", value)
+    assert match is not None, f"not a time span these units use: {value!r}"
+    return float(match["number"]) / (1e3 if match["unit"] == "ms" else 1.0)
+
+
+@pytest.mark.parametrize("name", sorted(set(scripts()) - NOT_UNITS))
+def test_readiness_and_watchdog_come_from_the_service_itself(name: str) -> None:
+    unit = units()[name]
+    assert unit.value("Service", "Type") == "notify"
+    assert unit.value("Service", "NotifyAccess") == "main"  # not a child the service started
+    assert 0 < seconds(unit.value("Service", "TimeoutStartSec")) <= 300
+    # Half of it is the ping interval; the service loops beat at least every second.
+    assert 2 <= seconds(unit.value("Service", "WatchdogSec")) <= 30
+    # A watchdog kill (SIGABRT) leaves every thread's traceback in the journal.
+    assert "PYTHONFAULTHANDLER=1" in unit.words("Service", "Environment")
+    assert unit.values("Service", "WatchdogSignal") == []
+
+
+def test_the_motor_bridge_is_watched_most_closely() -> None:
+    watchdog = {name: seconds(u.value("Service", "WatchdogSec")) for name, u in units().items()}
+    assert watchdog["orthosis-motor-bridge"] == min(watchdog.values())
+    assert watchdog["orthosis-motor-bridge"] <= 2
+
+
+@pytest.mark.parametrize("name", sorted(set(scripts()) - NOT_UNITS))
+def test_no_unit_is_bound_to_another_service(name: str) -> None:
+    """Only the target stops a unit with another: bound to the classifier, the motor bridge
+    would stop with it, and it must outlive it to hold the motor."""
+    unit = units()[name]
+    for key in ("BindsTo", "Requires", "Requisite", "PartOf"):
+        bound = [word for word in unit.words("Unit", key) if word.startswith("orthosis-")]
+        assert not bound, f"{key}={bound}"
+
+
+@pytest.mark.parametrize("name", sorted(set(scripts()) - NOT_UNITS))
+def test_the_service_says_when_it_serves(name: str) -> None:
+    """Type=notify waits for READY=1: the service's code must send it (LIVENESS.serving(),
+    directly or through serve_devices), or systemd fails its start after TimeoutStartSec."""
+    package = REPO / "services" / package_of(name)
+    source = "\n".join(path.read_text() for path in package.glob("*.py"))
+    assert "LIVENESS.serving()" in source or "serve_devices(" in source
+    runner = (REPO / "services" / "bus" / "device_runner.py").read_text()
+    assert "LIVENESS.serving()" in runner
+
+
 def test_the_recorder_has_time_to_finish_its_file() -> None:
     assert float(units()["orthosis-recorder"].value("Service", "TimeoutStopSec")) >= 30
 
