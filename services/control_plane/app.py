@@ -25,6 +25,7 @@ from orthosis_services.control_plane.config_changes import ConfigChanges
 from orthosis_services.control_plane.errors import (
     ChangeRejectedError,
     CorruptSnapshotError,
+    DatabaseUnavailableError,
     ModelUnavailableError,
     NotAcknowledgedError,
     PublishFailedError,
@@ -162,6 +163,12 @@ def _add_error_handlers(app: FastAPI) -> None:
             return JSONResponse({"detail": str(error)}, status_code=code)
 
         app.add_exception_handler(error_type, handle)
+
+    async def database_unavailable(_request: Request, error: Exception) -> JSONResponse:
+        # Locked or read-only: nothing was changed and a retry may succeed (503, not 500).
+        return JSONResponse({"detail": str(error)}, status_code=503, headers={"Retry-After": "1"})
+
+    app.add_exception_handler(DatabaseUnavailableError, database_unavailable)
 
 
 class UnexpectedErrorAnswer:

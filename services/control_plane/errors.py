@@ -43,3 +43,15 @@ class ChangeRejectedError(ControlPlaneError):
 
 class PublishFailedError(ControlPlaneError):
     """The bus refused a message the control plane had to publish (the session closing)."""
+
+
+class DatabaseUnavailableError(ControlPlaneError):
+    """The database refused an operation (locked, read-only, failing); nothing was changed."""
+
+
+class DatabaseLockedError(DatabaseUnavailableError):
+    """Another process or connection holds the database longer than the busy timeout."""
+
+
+class DatabaseReadOnlyError(DatabaseUnavailableError):
+    """The database file or its filesystem is read-only: it can be read, not changed."""

@@ -1,14 +1,26 @@
 """The control plane's SQLite database: each device's current config, model snapshots, the
 thresholds suggested by its calibrations and the audit log. One connection guarded by a lock
 (callers come from many threads), WAL journal, schema created on first open and migrated by
-numbered steps recorded in ``user_version``."""
+numbered steps recorded in ``user_version``.
+
+A database that another process holds locked, or that sits on a read-only filesystem, never
+hangs or crashes a request: after ``busy_timeout_s`` the operation is refused with a
+``DatabaseUnavailableError`` naming the cause (answered 503), nothing is changed, and the
+refusals are counted (``failures``, in the log and the answer). A read-only database is still
+read; every write tries a writable connection again first. An audit entry of something already
+done (an override published, a model deployed) is never refused: it is kept in order and
+written with the next write the database takes (``pending_audit``)."""
 
 from __future__ import annotations
 
 import json
+import logging
+import os
 import sqlite3
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,8 +34,19 @@ from orthosis.wire.messages import DeviceConfig, decode, encode
 from orthosis_services.control_plane.errors import (
     ControlPlaneError,
     CorruptSnapshotError,
+    DatabaseLockedError,
+    DatabaseReadOnlyError,
+    DatabaseUnavailableError,
     SnapshotNotFoundError,
 )
+
+logger = logging.getLogger(__name__)
+
+# How long an operation waits for a database another connection holds before it is refused:
+# long enough for any transaction of ours, short enough for a therapist waiting on a page.
+BUSY_TIMEOUT_S = 2.0
+# An audit entry of what is already done waits this little: the override must not wait.
+_AUDIT_PATIENCE_S = 0.05
 
 # The format of a snapshot's stored model data (the model document has its own version too).
 SNAPSHOT_FORMAT_VERSION = 1
@@ -144,17 +167,94 @@ _SNAPSHOT_COLUMNS = (
 class Store:
     """The database. Every method is one transaction and safe from any thread."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, *, busy_timeout_s: float = BUSY_TIMEOUT_S) -> None:
         self.path = path
+        self._busy_timeout_s = busy_timeout_s
         self._lock = threading.Lock()
-        self._connection = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
-        self._connection.execute("PRAGMA journal_mode=WAL")
-        self._connection.execute("PRAGMA foreign_keys=ON")
+        #: Operations the database refused since the start (locked, read-only, failing).
+        self.failures = 0
+        #: Audit entries of what was done while the database refused them, oldest first,
+        #: with their wall time; written before anything else the next time it takes a write.
+        self.pending_audit: list[tuple[int, AuditEntry]] = []
+        self.read_only = False
+        self._connection = self._connect()
         self._migrate()
 
     def close(self) -> None:
         with self._lock:
+            if self.pending_audit:
+                logger.error(
+                    "%d audit entries never reached %s (it refused them): %s",
+                    len(self.pending_audit), self.path, self.pending_audit,
+                )  # fmt: skip
             self._connection.close()
+
+    def _connect(self) -> sqlite3.Connection:
+        """A read-write connection, or — the file on a read-only filesystem, where SQLite
+        cannot even read a WAL database — an immutable one (nobody can change it there)."""
+        connection = sqlite3.connect(
+            self.path, timeout=self._busy_timeout_s, check_same_thread=False,
+            isolation_level=None,
+        )  # fmt: skip
+        try:
+            connection.execute("PRAGMA journal_mode=WAL")
+            connection.execute("PRAGMA foreign_keys=ON")
+            self.read_only = False
+            return connection
+        except sqlite3.OperationalError:
+            connection.close()
+            if not self.path.exists() or os.access(self.path.parent, os.W_OK):
+                raise
+        connection = sqlite3.connect(
+            f"{self.path.resolve().as_uri()}?immutable=1", uri=True,
+            check_same_thread=False, isolation_level=None,
+        )  # fmt: skip
+        connection.execute("PRAGMA foreign_keys=ON")
+        self.read_only = True
+        logger.warning("%s is on a read-only filesystem: reading it, refusing changes", self.path)
+        return connection
+
+    @contextmanager
+    def _access(self, doing: str, *, write: bool = False) -> Iterator[None]:
+        """The lock and the connection for one operation; the database's refusals turned into
+        ``DatabaseUnavailableError``. A write first writes the pending audit entries."""
+        if not self._lock.acquire(timeout=self._busy_timeout_s):
+            raise self._refused(doing, "is busy: another operation has been waiting for it")
+        try:
+            if write and self.read_only:
+                self._reconnect()
+            try:
+                if write and self.pending_audit:
+                    self._write_pending_audit()
+                yield
+            except sqlite3.OperationalError as error:
+                raise self._refused(doing, _cause(error)) from None
+        finally:
+            self._lock.release()
+
+    def _reconnect(self) -> None:
+        try:
+            connection = self._connect()
+        except sqlite3.OperationalError:
+            return  # still unusable: the write itself says so
+        self._connection.close()
+        self._connection = connection
+        if not self.read_only:
+            logger.info("%s is writable again", self.path)
+
+    def _refused(self, doing: str, cause: str) -> DatabaseUnavailableError:
+        self.failures += 1
+        error_type: type[DatabaseUnavailableError] = DatabaseUnavailableError
+        if cause.startswith(("is locked", "is busy")):
+            error_type = DatabaseLockedError
+        elif cause.startswith("is read-only"):
+            error_type = DatabaseReadOnlyError
+        error = error_type(
+            f"cannot {doing}: the database {self.path} {cause}; nothing was changed, try again "
+            f"later ({self.failures} database refusal(s) since the control plane started)"
+        )
+        logger.warning("%s", error)
+        return error
 
     def _migrate(self) -> None:
         with self._lock:
@@ -172,20 +272,23 @@ class Store:
     # --- config -------------------------------------------------------------------------------
 
     def config(self, device: str) -> DeviceConfig | None:
-        with self._lock:
+        with self._access(f"read the config of {device!r}"):
             row = self._connection.execute(
                 "SELECT document FROM device_config WHERE device = ?", (device,)
             ).fetchone()
         return None if row is None else decode(DeviceConfig, row[0])
 
     def configured_devices(self) -> list[str]:
-        with self._lock:
+        with self._access("list the configured devices"):
             rows = self._connection.execute("SELECT device FROM device_config").fetchall()
         return sorted(row[0] for row in rows)
 
     def save_config(self, config: DeviceConfig, audit: AuditEntry) -> None:
         """Store ``config`` as its device's current one and audit the change, atomically."""
-        with self._lock, self._transaction():
+        with (
+            self._access(f"store the config of {config.device!r}", write=True),
+            self._transaction(),
+        ):
             self._connection.execute(
                 "INSERT INTO device_config (device, config_version, document) VALUES (?, ?, ?) "
                 "ON CONFLICT (device) DO UPDATE SET config_version = excluded.config_version, "
@@ -213,7 +316,7 @@ class Store:
                 "model": model.document.model_dump(mode="json"),
             }
         )
-        with self._lock, self._transaction():
+        with self._access(f"save a snapshot of {device!r}", write=True), self._transaction():
             cursor = self._connection.execute(
                 "INSERT INTO snapshot (device, name, note, created_wall_ns, created_by, automatic,"
                 " model_version, oracle_updates, format_version, model)"
@@ -228,19 +331,19 @@ class Store:
             return self._snapshot_row(snapshot_id)
 
     def snapshots(self, device: str) -> list[SnapshotRow]:
-        with self._lock:
+        with self._access(f"list the snapshots of {device!r}"):
             rows = self._connection.execute(
                 f"SELECT {_SNAPSHOT_COLUMNS} FROM snapshot WHERE device = ? ORDER BY id", (device,)
             ).fetchall()
         return [_snapshot_of(row) for row in rows]
 
     def snapshot(self, snapshot_id: int) -> SnapshotRow:
-        with self._lock:
+        with self._access(f"read snapshot {snapshot_id}"):
             return self._snapshot_row(snapshot_id)
 
     def snapshot_model(self, snapshot_id: int) -> Model:
         """The snapshot's model, validated; ``CorruptSnapshotError`` saying what is wrong."""
-        with self._lock:
+        with self._access(f"read snapshot {snapshot_id}"):
             row = self._connection.execute(
                 "SELECT format_version, model FROM snapshot WHERE id = ?", (snapshot_id,)
             ).fetchone()
@@ -249,7 +352,7 @@ class Store:
         return _model_of(snapshot_id, row[0], row[1])
 
     def delete_snapshot(self, snapshot_id: int, audit: AuditEntry) -> SnapshotRow:
-        with self._lock, self._transaction():
+        with self._access(f"delete snapshot {snapshot_id}", write=True), self._transaction():
             row = self._snapshot_row(snapshot_id)
             self._connection.execute("DELETE FROM snapshot WHERE id = ?", (snapshot_id,))
             self._insert_audit(audit)
@@ -269,7 +372,8 @@ class Store:
         self, device: str, calibration_id: str, snapshot_id: int, suggestion: ThresholdSuggestion
     ) -> StoredSuggestion:
         document = suggestion.model_dump_json()
-        with self._lock, self._transaction():
+        doing = f"store the threshold suggestion of {device!r}"
+        with self._access(doing, write=True), self._transaction():
             cursor = self._connection.execute(
                 "INSERT INTO threshold_suggestion (device, calibration_id, snapshot_id,"
                 " created_wall_ns, document) VALUES (?, ?, ?, ?, ?)",
@@ -285,7 +389,7 @@ class Store:
 
     def latest_threshold_suggestion(self, device: str) -> StoredSuggestion | None:
         """The newest calibration's suggestion for ``device``, or None if it has none."""
-        with self._lock:
+        with self._access(f"read the threshold suggestion of {device!r}"):
             row = self._connection.execute(
                 f"SELECT {_SUGGESTION_COLUMNS} FROM threshold_suggestion WHERE device = ?"
                 " ORDER BY id DESC LIMIT 1",
@@ -296,8 +400,36 @@ class Store:
     # --- audit --------------------------------------------------------------------------------
 
     def audit(self, entry: AuditEntry) -> None:
-        with self._lock, self._transaction():
-            self._insert_audit(entry)
+        """Write the audit entry of something already done; never refused nor long: while
+        the database refuses it, it waits in ``pending_audit`` (in order) for the next
+        write the database takes, and the log says so."""
+        self.pending_audit.append((time.time_ns(), entry))
+        if not self._lock.acquire(timeout=_AUDIT_PATIENCE_S):
+            self._kept(entry, "another operation holds the database")
+            return
+        try:
+            self._connection.execute(f"PRAGMA busy_timeout = {round(_AUDIT_PATIENCE_S * 1000)}")
+            self._write_pending_audit()
+        except sqlite3.OperationalError as error:
+            self.failures += 1
+            self._kept(entry, f"the database {_cause(error)}")
+        finally:
+            self._connection.execute(f"PRAGMA busy_timeout = {round(self._busy_timeout_s * 1000)}")
+            self._lock.release()
+
+    def _kept(self, entry: AuditEntry, why: str) -> None:
+        logger.warning(
+            "audit entry %s of %r kept in memory (%s): %d entries wait for %s",
+            entry.action, entry.device, why, len(self.pending_audit), self.path,
+        )  # fmt: skip
+
+    def _write_pending_audit(self) -> None:
+        """The pending entries, oldest first, in one transaction; forgotten once committed
+        (the caller holds the lock)."""
+        with self._transaction():
+            for wall_time_ns, entry in self.pending_audit:
+                self._insert_audit(entry, wall_time_ns)
+        self.pending_audit.clear()
 
     def audit_entries(
         self, *, device: str | None = None, after_id: int = 0, limit: int = 100
@@ -305,7 +437,7 @@ class Store:
         query = f"SELECT {_AUDIT_COLUMNS} FROM audit"
         query += " WHERE id > ?" + (" AND device = ?" if device is not None else "")
         parameters: tuple[Any, ...] = (after_id,) if device is None else (after_id, device)
-        with self._lock:
+        with self._access("read the audit log"):
             rows = self._connection.execute(query + " ORDER BY id LIMIT ?", (*parameters, limit))
             fetched = rows.fetchall()
         return [_audit_row_of(row) for row in fetched]
@@ -317,16 +449,16 @@ class Store:
             f"SELECT {_AUDIT_COLUMNS} FROM audit JOIN (SELECT max(id) AS newest FROM audit"
             f" WHERE action IN ({marks}) GROUP BY device) ON id = newest"
         )
-        with self._lock:
+        with self._access("read the audit log"):
             fetched = self._connection.execute(query, actions).fetchall()
         return {row.device: row for row in map(_audit_row_of, fetched)}
 
-    def _insert_audit(self, entry: AuditEntry) -> None:
+    def _insert_audit(self, entry: AuditEntry, wall_time_ns: int | None = None) -> None:
         self._connection.execute(
             "INSERT INTO audit (wall_time_ns, who, role, device, action, before, after)"
             " VALUES (?, ?, ?, ?, ?, ?, ?)",
-            (time.time_ns(), entry.who, entry.role, entry.device, entry.action,
-             json.dumps(entry.before), json.dumps(entry.after)),
+            (time.time_ns() if wall_time_ns is None else wall_time_ns, entry.who, entry.role,
+             entry.device, entry.action, json.dumps(entry.before), json.dumps(entry.after)),
         )  # fmt: skip
 
     def _transaction(self) -> _Transaction:
@@ -343,7 +475,31 @@ class _Transaction:
         self._connection.execute("BEGIN IMMEDIATE")
 
     def __exit__(self, exc_type: object, exc: object, traceback: object) -> None:
-        self._connection.execute("COMMIT" if exc_type is None else "ROLLBACK")
+        if exc_type is None:
+            try:
+                self._connection.execute("COMMIT")
+                return
+            except sqlite3.Error:
+                self._rollback()
+                raise
+        self._rollback()
+
+    def _rollback(self) -> None:
+        if self._connection.in_transaction:
+            try:
+                self._connection.execute("ROLLBACK")
+            except sqlite3.Error:
+                logger.exception("rollback failed")  # SQLite rolls back on its own then
+
+
+def _cause(error: sqlite3.OperationalError) -> str:
+    """What SQLite's refusal means, as the end of "the database <path> ..."."""
+    name = getattr(error, "sqlite_errorname", "")
+    if name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")) or "locked" in str(error):
+        return f"is locked by another process or connection ({error})"
+    if name.startswith("SQLITE_READONLY") or "readonly" in str(error):
+        return f"is read-only ({error})"
+    return f"failed ({error})"
 
 
 def _audit_row_of(r: tuple[Any, ...]) -> AuditRow:

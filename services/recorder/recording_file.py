@@ -1,13 +1,17 @@
 """One MCAP file being written: where it goes, its schemas and channels registered on first
-use, messages appended in small compressed chunks, and a proper finish (summary, indexes)."""
+use, messages appended in small compressed chunks, and a proper finish (summary, indexes) —
+or, when the disk refuses a write, an end on the last whole record with what it holds."""
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import BinaryIO
+from typing import IO, Any, cast
 
+from mcap.data_stream import RecordBuilder
+from mcap.records import DataEnd, Footer, Metadata
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
@@ -15,6 +19,7 @@ import orthosis
 from orthosis.wire.messages import Message
 from orthosis.wire.topic_schemas import json_schema_bytes, schema_name
 from orthosis_services.bus import ServiceError
+from orthosis_services.recorder.file_sink import FileSink
 from orthosis_services.recorder.settings import Compression
 
 PROFILE = ""  # no well-known profile fits: JSON messages with jsonschema schemas
@@ -25,6 +30,12 @@ _COMPRESSION = {
     "none": CompressionType.NONE,
 }
 _UINT32 = 1 << 32
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+# The MCAP writer never closes a chunk on its own: ``RecordingFile`` does, at a size it
+# counts, so that it knows which messages a failed write took with it.
+_NEVER = 1 << 62
+# Bytes of a message record besides its data: opcode, length, channel, sequence, two times.
+_MESSAGE_RECORD_BYTES = 1 + 8 + 2 + 4 + 8 + 8
 
 
 class RecorderError(ServiceError):
@@ -43,7 +54,7 @@ def create_output(
     directory: Path | None,
     devices: Sequence[str],
     started: datetime.datetime,
-) -> tuple[Path, BinaryIO]:
+) -> tuple[Path, FileSink]:
     """Create the file exclusively (a recording is never overwritten) and return it open.
 
     In ``directory`` a name already taken (two starts in one second) gets a ``-2``, ``-3``...
@@ -51,7 +62,7 @@ def create_output(
     try:
         if output is not None:
             output.parent.mkdir(parents=True, exist_ok=True)
-            return output, output.open("xb")
+            return output, FileSink.create(output)
         if directory is None:
             raise RecorderError("no output file and no directory given")
         directory.mkdir(parents=True, exist_ok=True)
@@ -59,7 +70,7 @@ def create_output(
         for attempt in range(1, 1000):
             name = base if attempt == 1 else base.replace(".mcap", f"-{attempt}.mcap")
             try:
-                return directory / name, (directory / name).open("xb")
+                return directory / name, FileSink.create(directory / name)
             except FileExistsError:
                 continue
         raise RecorderError(f"{directory}: no free file name like {base}")
@@ -70,12 +81,16 @@ def create_output(
 
 
 class RecordingFile:
-    """Appends messages to an MCAP stream. Not thread-safe: one writer thread owns it."""
+    """Appends messages to an MCAP stream. Not thread-safe: one writer thread owns it.
+
+    ``message_counts`` are the messages on disk (in a chunk the file holds whole); the ones
+    added since the last chunk are ``unwritten`` until the next ``flush``.
+    """
 
     def __init__(
         self,
         path: Path,
-        stream: BinaryIO,
+        sink: FileSink,
         *,
         chunk_size_bytes: int,
         compression: Compression,
@@ -83,10 +98,11 @@ class RecordingFile:
         library: str = LIBRARY,
     ) -> None:
         self.path = path
-        self._stream = stream
+        self._sink = sink
+        self._chunk_size_bytes = chunk_size_bytes
         self._writer = Writer(
-            stream,
-            chunk_size=chunk_size_bytes,
+            cast(IO[Any], sink),
+            chunk_size=_NEVER,
             compression=_COMPRESSION[compression],
             # mcap 1.6 writes a summary offset to an empty attachment-index group, which
             # ``mcap doctor`` rejects; summary offsets are optional and readers do not need them.
@@ -95,13 +111,14 @@ class RecordingFile:
         self._schemas: dict[type[Message], int] = {}
         self._channels: dict[str, int] = {}
         self.message_counts: dict[str, int] = {}
-        self._unflushed = 0
+        self.unwritten: dict[str, int] = {}
+        self._chunk_bytes = 0
         try:
+            # The header is on disk before the first message arrives (the sink is unbuffered).
             self._writer.start(profile=PROFILE, library=library)
             self._writer.add_metadata("recording", dict(metadata))
-            self._stream.flush()  # the header is on disk before the first message arrives
         except OSError as error:
-            stream.close()
+            sink.close()
             raise RecorderError(f"cannot write {path}: {error}") from None
 
     @property
@@ -111,7 +128,7 @@ class RecordingFile:
     @property
     def bytes_written(self) -> int:
         """Bytes handed to the file so far (the open chunk not included)."""
-        return self._stream.tell()
+        return self._sink.tell()
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         self._writer.add_metadata(name, dict(data))
@@ -126,7 +143,8 @@ class RecordingFile:
         publish_time_ns: int,
         sequence: int | None,
     ) -> None:
-        """Append one validated message's wire bytes to the channel of ``key``."""
+        """Append one validated message's wire bytes to the channel of ``key``; the chunk
+        is closed once it holds ``chunk_size_bytes`` (``OSError`` if the disk refuses it)."""
         channel = self._channels.get(key)
         if channel is None:
             channel = self._register_channel(key, schema)
@@ -137,38 +155,72 @@ class RecordingFile:
             publish_time=publish_time_ns,
             sequence=0 if sequence is None else sequence % _UINT32,  # MCAP's field is uint32
         )
-        self.message_counts[key] = self.message_counts.get(key, 0) + 1
-        self._unflushed += 1
+        self.unwritten[key] = self.unwritten.get(key, 0) + 1
+        self._chunk_bytes += len(payload) + _MESSAGE_RECORD_BYTES
+        if self._chunk_bytes >= self._chunk_size_bytes:
+            self.flush()
 
     def flush(self) -> None:
         """Close the open chunk and hand everything to the OS, so a crash loses nothing
-        written so far (an empty chunk is not written)."""
-        if self._unflushed:
+        written so far (an empty chunk is not written). ``OSError`` if the disk refuses it:
+        its messages stay ``unwritten`` unless the chunk itself got through."""
+        if not self.unwritten:
+            return
+        chunks = self._sink.chunks_written
+        try:
             self._writer.flush()  # type: ignore[no-untyped-call]  # mcap lacks "-> None"
-            self._unflushed = 0
+        finally:
+            if self._sink.chunks_written > chunks:  # on disk, even if its index was refused
+                for key, count in self.unwritten.items():
+                    self.message_counts[key] = self.message_counts.get(key, 0) + count
+                self.unwritten = {}
+                self._chunk_bytes = 0
 
     def finish(self, metadata: Mapping[str, str]) -> None:
-        """Write the final metadata, the summary and the indexes, and close the file."""
+        """Write the final metadata, the summary and the indexes, and close the file;
+        ``OSError`` (the file still open) if the disk refuses it: see ``end_unfinished``."""
+        self.flush()
+        self._writer.add_metadata("recorder_stats", dict(metadata))
+        self._writer.finish()  # type: ignore[no-untyped-call]  # mcap lacks "-> None"
+        self._sink.close()
+
+    def end_unfinished(self, metadata: Mapping[str, str]) -> bool:
+        """After a refused write: cut the file back to its last whole record and end it
+        there with ``metadata`` (as ``recording_end``), a data end and a footer without
+        summary — a few hundred bytes, which the cut usually freed. True if that end was
+        written; otherwise the file stops on a record boundary (``orthosis recording
+        repair`` reads all of it). Closes the file; never raises."""
+        ended = False
         try:
-            self._writer.add_metadata("recorder_stats", dict(metadata))
-            self._writer.finish()  # type: ignore[no-untyped-call]  # mcap lacks "-> None"
-            self._stream.flush()
+            for tail in (_tail(metadata), _tail(None)):
+                self._sink.cut_back()
+                try:
+                    self._sink.write(tail)
+                except OSError:
+                    continue
+                ended = True
+                break
+            self._sink.cut_back()
+        except OSError:
+            pass  # cannot even truncate (the disk is gone): the reader stops at the damage
         finally:
-            self._stream.close()
+            self.abandon()
+        return ended
 
     def abandon(self) -> None:
         """Close the file without finishing it (after a write error); it can be salvaged."""
-        self._stream.close()
+        with contextlib.suppress(OSError):  # nothing is buffered: what reached the file is there
+            self._sink.close()
 
     def _register_channel(self, key: str, schema: type[Message]) -> int:
         schema_id = self._schemas.get(schema)
         if schema_id is None:
+            data = json_schema_bytes(schema)
             schema_id = self._writer.register_schema(
-                name=schema_name(schema),
-                encoding=SchemaEncoding.JSONSchema,
-                data=json_schema_bytes(schema),
+                name=schema_name(schema), encoding=SchemaEncoding.JSONSchema, data=data
             )
             self._schemas[schema] = schema_id
+            self._chunk_bytes += len(data) + 256
         channel = self._writer.register_channel(
             topic=key,
             message_encoding=MessageEncoding.JSON,
@@ -176,4 +228,16 @@ class RecordingFile:
             metadata={"device": key.split("/")[1], "zenoh_key": key},
         )
         self._channels[key] = channel
+        self._chunk_bytes += len(key) + 256
         return channel
+
+
+def _tail(metadata: Mapping[str, str] | None) -> bytes:
+    """The records that end a file whose writer failed: its summary is left out."""
+    builder = RecordBuilder()
+    if metadata is not None:
+        Metadata(name="recording_end", metadata=dict(metadata)).write(builder)
+    DataEnd(data_section_crc=0).write(builder)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(builder)
+    records: bytes = builder.end()  # type: ignore[no-untyped-call]  # mcap lacks "-> bytes"
+    return records + _MCAP_MAGIC

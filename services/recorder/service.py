@@ -11,7 +11,10 @@ and foreign devices are rejected, counted and reported, not written) and appends
 bytes; a batch is split into its messages, each written on its device's channel as if it had
 arrived alone (messages of devices not recorded are skipped). On stop the subscribers go
 first, the queue is drained, and the file is finished (several files with rotation: see
-``rotation``).
+``rotation``). A disk that refuses writes (full) costs the messages it refused, each counted
+and reported like a queue-full drop (reason ``recorder_disk_full``), never the recorder: it
+says so (``recording_suspended``) and starts a new file once there is room
+(``recording_resumed``). Every message received is written, rejected or dropped and counted.
 """
 
 from __future__ import annotations
@@ -34,7 +37,9 @@ from orthosis.wire.tick_batches import decode_batch
 from orthosis.wire.topic_schemas import schema_of_topic
 from orthosis_services.bus import EventPublisher, Presence, RejectionReporter, topic_of
 from orthosis_services.bus.entities import undeclare_quietly
+from orthosis_services.bus.notice import Notice
 from orthosis_services.bus.rejections import invalid_reason
+from orthosis_services.bus.systemd_notify import LIVENESS
 from orthosis_services.recorder.recording_file import LIBRARY, RecorderError
 from orthosis_services.recorder.rotation import RotatingRecording
 from orthosis_services.recorder.settings import RecorderSettings
@@ -48,6 +53,8 @@ _DESCRIBED_SETTINGS = {
     "rotate_duration_s", "queue_capacity", "key_expressions",
 }  # fmt: skip
 _STOP_POLL_S = 0.2
+# The writer wakes at least this often, idle or not, and beats the liveness systemd watches.
+_WRITER_BEAT_S = 0.5
 # A full queue of 16 k samples takes well under a second to write; a minute means a hung disk.
 _WRITER_JOIN_TIMEOUT_S = 60.0
 
@@ -88,6 +95,7 @@ class _Writer(threading.Thread):
         drops: _DropCounter,
         reporter: RejectionReporter,
         settings: RecorderSettings,
+        announce: Callable[[Notice], None],
     ) -> None:
         super().__init__(name="recorder writer", daemon=True)
         self.error: BaseException | None = None
@@ -97,6 +105,7 @@ class _Writer(threading.Thread):
         self._drops = drops
         self._reporter = reporter
         self._settings = settings
+        self._announce = announce
         self._devices = frozenset(settings.devices)
         self._last_seq: dict[str, int] = {}
 
@@ -106,7 +115,8 @@ class _Writer(threading.Thread):
         try:
             while True:
                 try:
-                    sample = self._inbound.get(timeout=max(next_flush - time.monotonic(), 0.0))
+                    timeout_s = min(next_flush - time.monotonic(), _WRITER_BEAT_S)
+                    sample = self._inbound.get(timeout=max(timeout_s, 0.0))
                 except queue.Empty:
                     pass
                 else:
@@ -116,6 +126,7 @@ class _Writer(threading.Thread):
                 if (now := time.monotonic()) >= next_flush:
                     self._housekeeping()
                     next_flush = now + interval_s
+                LIVENESS.beat()  # the thread that writes every sample turned
             self._housekeeping()
         except Exception as error:  # handed to the main thread, which turns it into exit code 1
             logger.exception("recorder writer failed")
@@ -123,6 +134,15 @@ class _Writer(threading.Thread):
 
     def _housekeeping(self) -> None:
         self._recording.flush()
+        for notice in self._recording.take_notices():
+            self._announce(notice)
+        for key, count in self._recording.take_drops().items():
+            self._reject(
+                key,
+                "recorder_disk_full",
+                f"{count} message(s) dropped: the disk refused them (see recording_suspended)",
+                count=count,
+            )
         for key, count in self._drops.take().items():
             self._reject(
                 key,
@@ -244,7 +264,9 @@ class Recorder:
         )
         inbound: queue.Queue[_Sample | None] = queue.Queue(settings.queue_capacity)
         drops = _DropCounter()
-        writer = _Writer(recording, inbound, drops, reporter, settings)
+        writer = _Writer(
+            recording, inbound, drops, reporter, settings, self._notice_announcer(publish_event)
+        )
         writer.start()
         try:
             with contextlib.ExitStack() as stack:
@@ -252,6 +274,7 @@ class Recorder:
                     subscriber = self._subscribe(key_expression, inbound, drops)
                     stack.callback(undeclare_quietly, subscriber)
                 stack.enter_context(Presence(self._session, SERVICE, settings.devices))
+                LIVENESS.serving()
                 logger.info("recording %s to %s", ", ".join(settings.devices), path)
                 self._announce(publish_event, "recording_started", f"recording to {path}", {})
                 while writer.is_alive() and not stop.wait(_STOP_POLL_S):
@@ -263,6 +286,7 @@ class Recorder:
             stats = self._close(recording, writer, reporter, drops)
         if writer.error is not None:
             raise RecorderError(f"writing {path} failed: {writer.error}") from writer.error
+        self.path = str(recording.path)
         self._announce(publish_event, "recording_finished", f"finished {path}", stats)
 
     def _close(
@@ -280,6 +304,7 @@ class Recorder:
             "dropped_queue_full": drops.total,
             "rejected": reporter.counter.total(),
             "missing_by_seq": writer.missing_by_seq,
+            "dropped_disk_full": recording.dropped_disk_full,
         }
         if writer.error is not None or writer.is_alive():
             recording.abandon()
@@ -292,7 +317,7 @@ class Recorder:
         recording.finish(metadata)
         logger.info(
             "finished %s: %d messages on %d channels in %d file(s); %d dropped, %d rejected, "
-            "%d missing by seq",
+            "%d missing by seq, %d refused by the disk",
             recording.path, *stats.values(),
         )  # fmt: skip
         return stats
@@ -314,6 +339,27 @@ class Recorder:
                 drops.add(key)
 
         return self._session.declare_subscriber(key_expression, enqueue)
+
+    def _notice_announcer(self, publish_event: Callable[[Event], None]) -> Callable[[Notice], None]:
+        """Log a notice of the recording and publish it as an event of every device."""
+
+        def announce(notice: Notice) -> None:
+            log = logger.info if notice.severity == "info" else logger.error
+            log("%s: %s", notice.kind, notice.text)
+            for device in self._settings.devices:
+                publish_event(
+                    Event(
+                        device=device,
+                        service=SERVICE,
+                        kind=notice.kind,
+                        severity=notice.severity,
+                        text=notice.text,
+                        wall_time_ns=self._wall_clock_ns(),
+                        details=dict(notice.details),
+                    )
+                )
+
+        return announce
 
     def _announce(
         self,
