@@ -1,15 +1,67 @@
 """A recorded device as a gateway ``SensorSource``: its sensor and label messages published
-again in recorded order, with their recorded sensor times, optionally within a time range —
-so a replay goes through exactly the gateway's publishing, pacing and lockstep path."""
+again in sensor-time order, with their recorded sensor times, optionally within a time range —
+so a replay goes through exactly the gateway's publishing, pacing and lockstep path.
+
+A damaged file can hold a message twice or out of order (chunks swapped, a stretch copied):
+``recorded_out_of_order`` and ``without_duplicates`` say what, so that the replay reports it,
+publishes each recorded message once and in sensor-time order, and the pipeline never sees
+one sample twice under a new seq."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Iterator
 
 from orthosis_services.gateway.sources import EmgReading, Reading, SourceReport
-from orthosis_services.recordings.mcap_recording import SensorTrack
+from orthosis_services.recordings.mcap_reader import McapContents
+from orthosis_services.recordings.mcap_recording import REPLAYED_TOPICS, SensorTrack
 from orthosis_services.recordings.sensor_readings import reading_of
+
+
+def recorded_out_of_order(contents: McapContents, device: str) -> list[str]:
+    """Per replayed key of ``device``: the messages whose sensor time goes back in file order
+    (a live recording of one key is in order: each key reaches the recorder in order)."""
+    last: dict[str, tuple[int, int]] = {}
+    backwards: dict[str, list[str]] = {}
+    for index, message in enumerate(contents.messages):
+        if message.device != device or message.topic not in REPLAYED_TOPICS:
+            continue
+        previous = last.get(message.key)
+        if previous is not None and message.publish_time_ns < previous[0]:
+            backwards.setdefault(message.key, []).append(
+                f"message #{index} at sensor time {message.publish_time_ns} ns after "
+                f"#{previous[1]} at {previous[0]} ns"
+            )
+        last[message.key] = (message.publish_time_ns, index)
+    return [
+        f"{contents.path}: {key}: {len(found)} message(s) recorded out of sensor-time order "
+        f"(first: {found[0]}); replayed in sensor-time order"
+        for key, found in sorted(backwards.items())
+    ]
+
+
+def without_duplicates(track: SensorTrack, name: str) -> tuple[SensorTrack, list[str]]:
+    """``track`` with each message once: a second message of the same topic, seq and sensor
+    time is a copy (the gateway would publish it again under a new seq), and is dropped."""
+    seen: set[tuple[type, int, int]] = set()
+    kept = []
+    copies: dict[str, list[str]] = {}
+    for message in track.messages:
+        identity = (type(message), message.seq, message.sensor_time_ns)
+        if identity in seen:
+            copies.setdefault(type(message).__name__, []).append(
+                f"seq {message.seq} at sensor time {message.sensor_time_ns} ns"
+            )
+            continue
+        seen.add(identity)
+        kept.append(message)
+    notes = [
+        f"{name}: device {track.device}: {len(found)} {kind} message(s) recorded more than "
+        f"once (first: {found[0]}); each is replayed once"
+        for kind, found in sorted(copies.items())
+    ]
+    return dataclasses.replace(track, messages=tuple(kept)), notes
 
 
 class RecordedSource:

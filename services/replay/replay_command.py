@@ -5,6 +5,10 @@ motor commands — optionally under other device ids and within a time range.
 The replay is the gateway with recorded sources: the same publishers, seqs from 0 per topic,
 the recorded sensor times, and the gateway's pacers, so a replay is indistinguishable from a
 session streamed by the gateway (and the live = offline test covers both).
+
+A truncated or corrupt file is refused (exit code 1, naming the file, the byte where the
+damage starts and the repair command); messages recorded twice or out of sensor-time order
+are named on stderr and replayed once each, in sensor-time order.
 """
 
 from __future__ import annotations
@@ -32,7 +36,11 @@ from orthosis_services.recordings.mcap_recording import (
     choose_device,
     sensor_track,
 )
-from orthosis_services.replay.mcap_source import RecordedSource
+from orthosis_services.replay.mcap_source import (
+    RecordedSource,
+    recorded_out_of_order,
+    without_duplicates,
+)
 from orthosis_services.replay.progress import ReplayProgress
 
 logger = logging.getLogger(__name__)
@@ -114,9 +122,11 @@ def recorded_sources(args: argparse.Namespace) -> dict[str, RecordedSource]:
         target = mapping.get(device, device)
         if target in sources:
             raise InvalidInputError(f"two replayed devices would both be published as {target!r}")
+        track, copies = without_duplicates(sensor_track(contents, device), str(args.file))
+        for note in [*recorded_out_of_order(contents, device), *copies]:
+            warn(note)
         source = RecordedSource(
-            sensor_track(contents, device), name=args.file.name, start_s=args.start,
-            end_s=args.end,
+            track, name=args.file.name, start_s=args.start, end_s=args.end
         )  # fmt: skip
         if source.total_emg == 0:
             raise RecordingsError(
@@ -124,6 +134,11 @@ def recorded_sources(args: argparse.Namespace) -> dict[str, RecordedSource]:
             )
         sources[target] = source
     return sources
+
+
+def warn(text: str) -> None:
+    """What the replay found wrong in a recording it still replays, on stderr."""
+    print(f"{PROG}: warning: {text}", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> int:

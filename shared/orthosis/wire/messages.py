@@ -8,16 +8,21 @@ Field names carry units. ``decode`` turns bytes into a validated message or rais
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterable
 from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
+from pydantic_core import PydanticCustomError
 
 from orthosis.algorithm.algorithm_config import OracleSettings, Thresholds
 from orthosis.errors import InvalidInputError
@@ -25,9 +30,50 @@ from orthosis.intents import Intent, MotorCommand
 
 SCHEMA_VERSION: Literal[1] = 1
 
+INT64_MAX = 2**63 - 1
+
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 DeviceId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
-NonNegativeInt = Annotated[int, Field(ge=0)]
+# At most int64: every consumer stores these as int64 (numpy) or uint64 (MCAP's times), and
+# a sensor time of 2**64 on the bus made the recorder's MCAP writer fail (struct.error).
+NonNegativeInt = Annotated[int, Field(ge=0, le=INT64_MAX)]
+
+
+def _non_finite_at(value: Any, where: str) -> str | None:
+    """The path of the first NaN or infinity in a JSON value, or None."""
+    children: Iterable[tuple[object, Any]]
+    if isinstance(value, float):
+        return None if math.isfinite(value) else where
+    if isinstance(value, dict):
+        children = value.items()
+    elif isinstance(value, list):
+        children = enumerate(value)
+    else:
+        return None
+    for key, child in children:
+        found = _non_finite_at(child, f"{where}.{key}")
+        if found is not None:
+            return found
+    return None
+
+
+def _finite_on_the_wire(value: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+    # The wire is strict JSON (our encoder writes NaN and infinity as null), so a NaN,
+    # Infinity or 1e400 in a decoded free-form object came from a faulty or hostile sender.
+    # Only decoding refuses it: a service building an event in process must not crash on it.
+    if info.mode == "json":
+        found = _non_finite_at(value, "")
+        if found is not None:
+            raise PydanticCustomError(
+                "finite_number",
+                "Input should be a finite number (at {where})",
+                {"where": found.removeprefix(".")},
+            )
+    return value
+
+
+JsonObject = Annotated[dict[str, Any], AfterValidator(_finite_on_the_wire)]
+"""A free-form JSON object (a model document, an event's details): any JSON but NaN/infinity."""
 
 
 class Message(BaseModel):
@@ -160,7 +206,7 @@ class ModelAnnouncement(Message):
     oracle_updates: NonNegativeInt
     sensor_time_ns: NonNegativeInt
     tick: NonNegativeInt
-    model: dict[str, Any]
+    model: JsonObject
 
 
 Severity = Literal["info", "warning", "error"]
@@ -176,7 +222,7 @@ class Event(Message):
     text: str
     wall_time_ns: NonNegativeInt
     sensor_time_ns: NonNegativeInt | None = None
-    details: dict[str, Any] = Field(default_factory=dict)
+    details: JsonObject = Field(default_factory=dict)
 
 
 class AcknowledgedConfig(BaseModel):

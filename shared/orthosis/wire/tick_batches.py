@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 from orthosis.errors import InvalidInputError
+from orthosis.wire.keys import check_device_id
 
 BATCH_FORMAT = b"orthosis-batch/1"
 _SEPARATOR = b"\t"
@@ -95,5 +96,11 @@ def decode_batch(payload: bytes) -> list[BatchItem]:
             raise InvalidInputError(
                 f"batch: line {number}: the device and topic must be ASCII"
             ) from None
+        # The item becomes the key orthosis/<device>/<topic>: a device "d1/x" would make it
+        # a key of d1 outside every per-key sequence check, "*" one of no device at all.
+        try:
+            check_device_id(device)
+        except InvalidInputError as error:
+            raise InvalidInputError(f"batch: line {number}: {error}") from None
         items.append(BatchItem(device, topic, parts[2]))
     return items
