@@ -59,7 +59,12 @@ from orthosis_services.bus.presence import Presence, wait_for_presence
 from orthosis_services.bus.publisher import Delivery, EventPublisher, TypedPublisher, publish
 from orthosis_services.bus.query import query_into
 from orthosis_services.bus.rejections import RejectionCounter, RejectionKey, RejectionReporter
-from orthosis_services.bus.sequence import AnySequence, SequenceGuard, SequenceViolation
+from orthosis_services.bus.sequence import (
+    AnySequence,
+    SequenceGuard,
+    SequenceViolation,
+    UncheckedTopics,
+)
 from orthosis_services.bus.service_runtime import (
     Serve,
     Serving,
@@ -126,6 +131,7 @@ __all__ = [
     "StreamServiceSettings",
     "Subscription",
     "TypedPublisher",
+    "UncheckedTopics",
     "UnknownSettingError",
     "add_bus_arguments",
     "add_service_arguments",

@@ -121,3 +121,23 @@ class AnySequence(SequenceGuard):
         self, stream: str, seq: int, sensor_time_ns: int | None, received_ns: int
     ) -> SequenceViolation | None:
         return None
+
+
+class UncheckedTopics(SequenceGuard):
+    """A ``SequenceGuard`` for every stream but those of the ``topics`` named (the key below
+    the device, e.g. ``motor/command``), which pass unchecked: for a subscriber that takes an
+    ordered stream and one whose seq repeats by design in one inbox."""
+
+    def __init__(
+        self, topics: frozenset[str], *, resync_after_s: float = 1.0, restart_run: int = 5
+    ) -> None:
+        super().__init__(resync_after_s=resync_after_s, restart_run=restart_run)
+        self._topics = topics
+
+    def check(
+        self, stream: str, seq: int, sensor_time_ns: int | None, received_ns: int
+    ) -> SequenceViolation | None:
+        parts = stream.split("/", 2)
+        if len(parts) == 3 and parts[2] in self._topics:
+            return None
+        return super().check(stream, seq, sensor_time_ns, received_ns)

@@ -33,6 +33,7 @@ from orthosis_services.bus import (
     Precedence,
     Received,
     RejectionReporter,
+    UncheckedTopics,
     publish,
 )
 from orthosis_services.bus.channel_pump import ChannelPump
@@ -76,7 +77,11 @@ class PipelineLink:
         self.board = DeviceStatusBoard(settings.rate_window_s)
         self.hub = StreamHub()
         self._reporter = RejectionReporter(SERVICE, EventPublisher(session))
-        self._inbox = Inbox(session, self._reporter)
+        # A motor command repeats its tick's seq when the bridge decides again between two
+        # ticks (a watchdog hold, an override): not a duplicate, and the status must show it.
+        self._inbox = Inbox(
+            session, self._reporter, sequence=UncheckedTopics(frozenset({"motor/command"}))
+        )
         # Acknowledgements have an inbox and a thread of their own: a full main inbox drops
         # samples, and no flood of intents or events may cost a waiting change its answer.
         self._ack_reporter = RejectionReporter(SERVICE, EventPublisher(session))

@@ -30,7 +30,9 @@ from orthosis_services.serial_link.frames import (
     parse_line,
 )
 
-HEARTBEAT_TIMEOUT_US = 250_000
+# Within 100 ms of its host's death the motor holds (the host's own watchdog is 100 ms too):
+# a host that misses five heartbeats in a row is hung, and its intents would be stale anyway.
+HEARTBEAT_TIMEOUT_US = 100_000
 _DRIVES: dict[int, MotorDrive] = {
     MOTOR_HOLD: "hold",
     MOTOR_EXTEND: "extend",

@@ -31,8 +31,10 @@ What moves the motor, highest precedence first:
 
 An intent is *fresh* unless it is rejected, which it is (and it never moves the motor) when
 its model version is not accepted, when it waited longer than the timeout between arrival and
-processing (stale by wall time), or when its sensor time is more than the timeout behind the
-latest feature tick (stale by sensor time).
+processing (stale by wall time), when its sensor time is more than the timeout behind the
+latest feature tick (stale by sensor time), or when its tick was sensed more than the timeout
+ago by the host's clock (``sensor_clock``: a source that stalled and floods its backlog, whose
+every tick is fresh by sensor time and none by the patient's; or a bridge starved of CPU).
 
 Accepted model versions are the two most recently known (``held_intents``): the
 ``--model-version`` start value and the versions announced on ``keys.model(device)`` or
@@ -69,6 +71,7 @@ from orthosis_services.motor_bridge.held_intents import HeldIntents
 from orthosis_services.motor_bridge.motion_limits import MotionLimits, SafetySettings
 from orthosis_services.motor_bridge.motor_driver import MotorReading
 from orthosis_services.motor_bridge.override_origins import OverrideOrigin, OverrideOrigins
+from orthosis_services.motor_bridge.sensor_clock import SensorClock
 
 
 class MotorSafety:
@@ -97,6 +100,7 @@ class MotorSafety:
         self._last_received_ns: int | None = None
         self._last_model_version: int | None = None
         self._latest_feature_time_ns: int | None = None
+        self._sensor_clock = SensorClock()
         self._calibration: RunningCalibration | None = None
         self._behaviour = self._effective()
 
@@ -165,9 +169,12 @@ class MotorSafety:
         self._behaviour = behaviour
         return Outcome(self._decision(), tuple(events))
 
-    def features(self, sensor_time_ns: int) -> Outcome:
-        """A feature tick: the device's sensor clock, for the sensor-time watchdog."""
+    def features(self, sensor_time_ns: int, *, received_ns: int | None = None) -> Outcome:
+        """A feature tick: the device's sensor clock, for the sensor-time watchdog; with its
+        arrival (monotonic), for the age of intents by the host's clock too."""
         self._latest_feature_time_ns = sensor_time_ns
+        if received_ns is not None:
+            self._sensor_clock.observe(sensor_time_ns, received_ns)
         last = self._last_sensor_time_ns
         timeout = self.settings.watchdog_timeout_ns
         if self._fresh and last is not None and sensor_time_ns - last > timeout:
@@ -301,6 +308,14 @@ class MotorSafety:
             return Rejection(
                 "stale_intent",
                 f"seq {message.seq} waited {(now_ns - received_ns) / 1e6:.0f} ms before processing",
+                message.sensor_time_ns,
+            )
+        age = self._sensor_clock.age_ns(message.sensor_time_ns, now_ns)
+        if age > timeout:
+            return Rejection(
+                "stale_intent",
+                f"seq {message.seq} was sensed {age / 1e6:.0f} ms ago by the host's clock (a "
+                "stalled source working off its backlog, or a bridge starved of CPU)",
                 message.sensor_time_ns,
             )
         latest = self._latest_feature_time_ns

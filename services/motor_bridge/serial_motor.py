@@ -28,9 +28,9 @@ from orthosis_services.serial_link.serial_port import PortGoneError, SerialPort
 
 logger = logging.getLogger(__name__)
 
-# The firmware's timeout is 250 ms by default: five heartbeats per timeout ride out a lost
+# The firmware's timeout is 100 ms by default: five heartbeats per timeout ride out a lost
 # frame or a busy host without the motor stopping.
-HEARTBEAT_INTERVAL_NS = 50_000_000
+HEARTBEAT_INTERVAL_NS = 20_000_000
 REOPEN_INTERVAL_NS = 500_000_000
 HOST_ID = "orthosis-motor-bridge"
 

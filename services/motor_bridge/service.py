@@ -177,7 +177,8 @@ class DeviceBridge:
         self._apply(self.safety.calibration(received.message, received_ns=received.received_ns))
 
     def on_features(self, received: Received[FeatureVector]) -> None:
-        self._apply(self.safety.features(received.message.sensor_time_ns))
+        message = received.message
+        self._apply(self.safety.features(message.sensor_time_ns, received_ns=received.received_ns))
 
     def on_encoder(self, received: Received[MotorPositionSample]) -> None:
         assert isinstance(self.driver, SerialMotorDriver)

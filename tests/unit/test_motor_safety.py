@@ -84,8 +84,9 @@ def test_wall_time_watchdog_holds_and_the_next_intent_releases(safety: MotorSafe
     assert kinds(held) == ["watchdog_hold"]
     assert held.events[0].details["clock"] == "wall_time"
     assert only(safety.tick(TIMEOUT + 50 * MS)).decision is None  # one hold, not one per tick
-    # The classifier resumes from its previous command: relax repeats "retract".
-    resumed = send(safety, intent_message(2, Intent.RELAX), 500 * MS)
+    # The classifier resumes from its previous command: relax repeats "retract". (The next
+    # intent is of a tick as recent as its arrival: intents came back, not a backlog.)
+    resumed = send(safety, intent_message(50, Intent.RELAX), 500 * MS)
     assert resumed.decision is not None
     assert resumed.decision.behaviour == Behaviour(RETRACT, "classifier", hold=False)
     assert kinds(resumed) == ["watchdog_release"]
@@ -134,6 +135,47 @@ def test_a_restarted_sensor_clock_does_not_make_intents_stale(safety: MotorSafet
     safety.features(10 * MS)  # the gateway restarted: sensor time starts again
     outcome = send(safety, intent_message(2, Intent.CLOSE, sensor_time_ns=10 * MS), 10 * MS)
     assert outcome.rejection is None
+
+
+def test_a_backlog_after_a_stall_is_stale_until_it_catches_up(safety: MotorSafety) -> None:
+    # Ticks arrive 2 ms after they were sensed; then the source stalls 2 s and floods its
+    # backlog: every tick is fresh by sensor time (features and intents alike), but the
+    # patient moved on 2 s ago.
+    for seq in range(1, 11):
+        safety.features(seq * 10 * MS, received_ns=seq * 10 * MS + 2 * MS)
+        send(safety, intent_message(seq, Intent.OPEN), seq * 10 * MS + 3 * MS)
+    assert only(safety.tick(103 * MS + TIMEOUT + 1)).decision is not None  # held
+    for seq in range(11, 211):  # sensed 0.11-2.1 s; all arrive within 0.2 s from 2.1 s
+        arrival = 2_100 * MS + seq * MS
+        safety.features(seq * 10 * MS, received_ns=arrival)
+        outcome = send(safety, intent_message(seq, Intent.CLOSE), arrival)
+        assert outcome.rejection is not None, seq
+        assert "ms ago by the host's clock" in outcome.rejection.text
+    assert safety.behaviour.hold  # the backlog never moved the motor
+    # Caught up: a tick sensed 2.4 s, here 2 ms later, is fresh.
+    safety.features(2_400 * MS, received_ns=2_402 * MS)
+    caught_up = send(safety, intent_message(240, Intent.CLOSE), 2_403 * MS)
+    assert caught_up.rejection is None
+    assert caught_up.decision is not None
+    assert caught_up.decision.behaviour == Behaviour(EXTEND, "classifier", hold=False)
+
+
+def test_a_starved_bridge_refuses_the_intents_it_reads_late(safety: MotorSafety) -> None:
+    # Stamped on arrival when the bridge runs again, 300 ms late: on time by its stamp and by
+    # sensor time, but sensed 300 ms ago.
+    safety.features(10 * MS, received_ns=12 * MS)
+    send(safety, intent_message(1, Intent.OPEN), 13 * MS)
+    safety.features(20 * MS, received_ns=320 * MS)
+    late = safety.intent(intent_message(2, Intent.CLOSE), received_ns=320 * MS, now_ns=321 * MS)
+    assert late.rejection is not None
+    assert late.decision is None
+
+
+def test_a_replay_faster_than_real_time_is_never_stale(safety: MotorSafety) -> None:
+    for seq in range(1, 200):  # 10 ms of sensor time per 1 ms of wall time
+        safety.features(seq * 10 * MS, received_ns=seq * MS)
+        outcome = send(safety, intent_message(seq, Intent.OPEN), seq * MS)
+        assert outcome.rejection is None
 
 
 def test_stale_intents_do_not_feed_the_watchdog(safety: MotorSafety) -> None:
@@ -319,7 +361,7 @@ def test_release_extends_then_the_classifier_resumes_from_extend(safety: MotorSa
     assert kinds(released) == ["override_released"]
     # Released and no intents: keep extending, the watchdog does not hold a human command.
     assert only(safety.tick(10 * TIMEOUT)).decision is None
-    resumed = send(safety, intent_message(2, Intent.RELAX), 20 * TIMEOUT)
+    resumed = send(safety, intent_message(200, Intent.RELAX), 20 * TIMEOUT)
     assert resumed.decision is not None
     # Relax repeats the last command, which is now the release's "extend", not "retract".
     assert resumed.decision.behaviour == Behaviour(EXTEND, "classifier", hold=False)

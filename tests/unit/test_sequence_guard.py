@@ -70,3 +70,15 @@ def test_repeated_duplicates_never_look_like_a_restart() -> None:
     guard = bus.SequenceGuard(restart_run=2)
     accept(guard, "k", 10, None, 0)
     assert all(accept(guard, "k", 10, None, t) is not None for t in range(1, 50))
+
+
+def test_unchecked_topics_pass_a_repeated_seq_and_the_others_stay_checked() -> None:
+    # The control plane's inbox: a watchdog hold repeats the last intent's seq on
+    # motor/command, and the status must show that hold; intents stay ordered.
+    guard = bus.UncheckedTopics(frozenset({"motor/command"}))
+    assert accept(guard, "orthosis/d1/motor/command", 7, 70, 0) is None
+    assert accept(guard, "orthosis/d1/motor/command", 7, 70, 1) is None
+    assert accept(guard, "orthosis/d1/intent", 7, 70, 2) is None
+    duplicate = accept(guard, "orthosis/d1/intent", 7, 70, 3)
+    assert duplicate is not None
+    assert duplicate.reason == "duplicate_seq"

@@ -1,0 +1,193 @@
+"""From what the witness saw and the faults injected, the soak's figures: each fault's hold
+and recovery, ticks lost outside the faults' windows, unsafe motor commands, and latency
+early and late in the run."""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from tests.soak.faults import Injection
+from tests.soak.witness import SOURCES, STALE_NS, DeviceRecord, PresenceChange
+
+# Services whose loss stops the intents: the motor bridge's watchdog must hold the motor.
+INTENT_CHAIN = frozenset({"device_emulator", "gateway", "standardiser", "inference"})
+# The motor bridge's loss: the device's firmware holds the motor (its heartbeat timeout).
+FIRMWARE_HOLDS = frozenset({"motor_bridge"})
+RECOVERED_RUN_TICKS = 50  # consecutive classifier ticks on every device: the loop is back
+_CLASSIFIER = SOURCES.index("classifier")
+_WATCHDOG = SOURCES.index("watchdog")
+_EPOCH_RESTART_TICKS = 1_000  # a tick this far back: the device restarted its clock
+
+
+def hold_ms(injection: Injection, devices: dict[str, DeviceRecord], until_ns: int) -> float | None:
+    """How long after the fault every device's motor was held (the slowest device), or None
+    when no hold was due (a service off the intents' path) or one never came: for the
+    intents' path, the motor bridge's first watchdog command; for the bridge itself, the
+    gateway's report that the device's firmware holds the motor."""
+    services = set(injection.fault.services)
+    if not services & (INTENT_CHAIN | FIRMWARE_HOLDS):
+        return None
+    slowest = 0
+    for record in devices.values():
+        if not services & FIRMWARE_HOLDS:  # the bridge is there to hold it
+            start = bisect.bisect_left(record.arrival_ns, injection.started_ns)
+            held = [
+                record.arrival_ns[index]
+                for index in range(start, len(record.arrival_ns))
+                if record.source[index] == _WATCHDOG and record.arrival_ns[index] <= until_ns
+            ][:1]
+        else:
+            held = [
+                arrival for arrival, kind, _ in record.events
+                if kind == "firmware_holds_motor" and injection.started_ns <= arrival <= until_ns
+            ]  # fmt: skip
+        if not held:
+            return None
+        slowest = max(slowest, min(held) - injection.started_ns)
+    return slowest / 1e6
+
+
+def recovered_at(
+    injection: Injection,
+    devices: dict[str, DeviceRecord],
+    presence: Sequence[PresenceChange],
+) -> int | None:
+    """When the system was whole again after ``injection`` (wall ns): every service it hit
+    present again, and every device on a run of ``RECOVERED_RUN_TICKS`` consecutive
+    classifier commands that started after the fault ended. None: not (yet)."""
+    back = _presence_back(injection, presence, devices.keys())
+    if back is None:
+        return None
+    latest = back
+    for record in devices.values():
+        run_at = _classifier_run_after(record, max(injection.ended_ns, back))
+        if run_at is None:
+            return None
+        latest = max(latest, run_at)
+    return latest
+
+
+def _presence_back(
+    injection: Injection, presence: Sequence[PresenceChange], devices: Iterable[str]
+) -> int | None:
+    if injection.fault.kind != "kill":
+        return injection.ended_ns  # a frozen process keeps its sessions and its tokens
+    back = injection.ended_ns
+    for device in devices:
+        for service in injection.fault.services:
+            returns = [
+                change.arrival_ns for change in presence
+                if change.device == device and change.service == service and change.alive
+                and change.arrival_ns > injection.started_ns
+            ]  # fmt: skip
+            if not returns:
+                return None
+            back = max(back, min(returns))
+    return back
+
+
+def _classifier_run_after(record: DeviceRecord, after_ns: int) -> int | None:
+    """The arrival of the command completing the first run of consecutive classifier ticks
+    that starts after ``after_ns``."""
+    start = bisect.bisect_right(record.arrival_ns, after_ns)
+    run, previous = 0, None
+    for index in range(start, len(record.arrival_ns)):
+        if record.source[index] != _CLASSIFIER:
+            continue  # a hold or an override between ticks breaks no run of ticks
+        tick = record.tick[index]
+        run = run + 1 if previous is not None and tick == previous + 1 else 1
+        previous = tick
+        if run >= RECOVERED_RUN_TICKS:
+            return record.arrival_ns[index]
+    return None
+
+
+def ticks_lost(
+    record: DeviceRecord,
+    windows: Sequence[tuple[int, int]],
+    from_ns: int,
+    gaps: list[tuple[int, int]] | None = None,
+) -> tuple[int, int]:
+    """(lost outside every window, lost inside one): ticks that no motor command answered,
+    after ``from_ns``. A gap is excused when the arrivals on its two sides span a window.
+    Each gap outside is appended to ``gaps`` as (the arrival after it, ticks lost)."""
+    outside = inside = 0
+    newest: int | None = None
+    previous_arrival = 0
+    start = bisect.bisect_left(record.arrival_ns, from_ns)
+    for index in range(start, len(record.arrival_ns)):
+        tick, arrival = record.tick[index], record.arrival_ns[index]
+        if newest is None or tick < newest - _EPOCH_RESTART_TICKS:
+            newest, previous_arrival = tick, arrival
+            continue
+        if tick > newest + 1:
+            gap = tick - newest - 1
+            if any(
+                start_ns <= arrival and previous_arrival <= end_ns for start_ns, end_ns in windows
+            ):
+                inside += gap
+            else:
+                outside += gap
+                if gaps is not None:
+                    gaps.append((arrival, gap))
+        newest = max(newest, tick)
+        previous_arrival = arrival
+    return outside, inside
+
+
+def latency_p99_ms(
+    devices: dict[str, DeviceRecord],
+    windows: Sequence[tuple[int, int]],
+    from_ns: int,
+    to_ns: int,
+    fraction: float = 0.1,
+) -> tuple[float | None, float | None]:
+    """p99 of sensor → motor latency over the first and over the last ``fraction`` of
+    [from_ns, to_ns], every device, outside the faults' windows."""
+    span = to_ns - from_ns
+    early = (from_ns, from_ns + int(span * fraction))
+    late = (to_ns - int(span * fraction), to_ns)
+
+    def p99(between: tuple[int, int]) -> float | None:
+        values = [
+            latency
+            for record in devices.values()
+            for arrival, latency in zip(record.latency_arrival_ns, record.latency_ms, strict=True)
+            if between[0] <= arrival <= between[1]
+            and not any(start <= arrival <= end for start, end in windows)
+        ]
+        return float(np.percentile(values, 99)) if len(values) >= 100 else None
+
+    return p99(early), p99(late)
+
+
+# The bridge judges an intent's age when it acts; the monitor sees the command after its
+# trip here (p99 of the whole sensor → command path is under 20 ms on this machine).
+DELIVERY_MARGIN_MS = 20.0
+
+
+def unsafe_commands(
+    unsafe: list[dict[str, object]], injections: Sequence[Injection], from_ns: int
+) -> tuple[list[dict[str, object]], list[dict[str, object]]]:
+    """(unsafe, late only on the bus): classifier commands that reached the monitor more than
+    the bridge's watchdog plus ``DELIVERY_MARGIN_MS`` after their tick was sensed. Those while
+    the motor bridge itself was frozen or starved are set apart: it wrote the motor's command
+    to the device before it published the message, and only the message waited."""
+    counted: list[dict[str, object]] = []
+    bus_only: list[dict[str, object]] = []
+    for event in unsafe:
+        if float(event["age_ms"]) <= STALE_NS / 1e6 + DELIVERY_MARGIN_MS:  # type: ignore[arg-type]
+            continue
+        arrival = int(event["arrival_ns"])  # type: ignore[call-overload]
+        if arrival < from_ns:
+            continue  # start-up, before the loop ran: reported as start_up_late_commands
+        paused = any(
+            i.fault.kind in ("freeze", "starve") and "motor_bridge" in i.fault.services
+            and i.started_ns <= arrival <= int(i.figures["recovered_ns"])  # type: ignore[call-overload]
+            for i in injections
+        )  # fmt: skip
+        (bus_only if paused else counted).append(event)
+    return counted, bus_only

@@ -1,0 +1,173 @@
+"""What a monitor on the bus sees of a running system, reduced as it arrives so that an
+hour's run stays small: per device, every motor command (arrival, tick, source), the
+latency of each classifier command from its tick's last sensor reading, the commands that
+acted on stale intent, the safety events; and every presence change."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from array import array
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from orthosis.wire import keys
+
+TICK_NS = 10_000_000
+# A classifier command whose tick is this old when it arrives moved the motor on stale
+# intent (the motor bridge's own watchdog is 100 ms). A tick's age is the arrival's wall
+# time minus the tick's sensor time, less the device's clock offset: the smallest such
+# difference any of its sensor readings showed (its fastest delivery).
+STALE_NS = 100_000_000
+_EPOCH_RESTART_NS = 1_000_000_000  # sensor time this far back: the device restarted
+SOURCES = ("classifier", "override", "watchdog", "calibration")
+_RECENT_TICKS = 400  # sensor completions kept for latency (4 s of ticks per device)
+
+
+@dataclass
+class DeviceRecord:
+    """One device's motor commands (parallel arrays) and what was derived from them."""
+
+    arrival_ns: array[int] = field(default_factory=lambda: array("q"))
+    tick: array[int] = field(default_factory=lambda: array("q"))
+    source: bytearray = field(default_factory=bytearray)  # index into SOURCES
+    latency_arrival_ns: array[int] = field(default_factory=lambda: array("q"))
+    latency_ms: array[float] = field(default_factory=lambda: array("d"))
+    unsafe: list[dict[str, Any]] = field(default_factory=list)
+    events: list[tuple[int, str, dict[str, Any]]] = field(default_factory=list)
+    completed: dict[int, int] = field(default_factory=dict)  # tick → last sensor arrival
+    clock_offset_ns: int | None = None  # min(arrival wall ns − sensor ns) this epoch
+    newest_sensor_ns: int = 0
+    oldest_command_ms: float = 0.0  # the largest age of a classifier command seen
+
+
+@dataclass(frozen=True)
+class PresenceChange:
+    arrival_ns: int
+    device: str
+    service: str
+    alive: bool
+
+
+class BusWitness:
+    """Subscribes on ``session`` to every device's sensors, motor commands, events
+    and presence; ``close`` to stop. Thread-safe: Zenoh calls back on its own threads."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.devices: dict[str, DeviceRecord] = defaultdict(DeviceRecord)
+        self.presence: list[PresenceChange] = []
+        self.malformed = 0
+        self._lock = threading.Lock()
+        root = keys.ROOT
+        self._subscribers = [
+            session.declare_subscriber(f"{root}/*/sensors/*", self._on_sensor),
+            session.declare_subscriber(f"{root}/*/motor/command", self._on_command),
+            session.declare_subscriber(f"{root}/*/events", self._on_event),
+        ]
+        self._presence = session.liveliness().declare_subscriber(
+            f"{root}/*/alive/*", self._on_presence, history=True
+        )
+
+    def close(self) -> None:
+        for subscriber in self._subscribers:
+            subscriber.undeclare()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
+        self._presence.undeclare()  # type: ignore[no-untyped-call]
+
+    def snapshot(self) -> tuple[dict[str, DeviceRecord], list[PresenceChange]]:
+        """The records so far (shared, not copied: read them once the witness is closed)."""
+        with self._lock:
+            return dict(self.devices), list(self.presence)
+
+    def _decoded(self, sample: zenoh.Sample) -> tuple[str, dict[str, Any]] | None:
+        try:
+            message = json.loads(sample.payload.to_bytes())
+            device = keys.device_of(str(sample.key_expr))
+        except ValueError:  # not JSON, not UTF-8, or not a device's key
+            self.malformed += 1
+            return None
+        if not isinstance(message, dict):
+            self.malformed += 1
+            return None
+        return device, message
+
+    def _on_sensor(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        if (decoded := self._decoded(sample)) is None:
+            return
+        device, message = decoded
+        if (sensor_time_ns := _sensor_time_ns(message)) is None:
+            self.malformed += 1
+            return
+        tick = -(-sensor_time_ns // TICK_NS)  # the tick a reading completes
+        with self._lock:
+            record = self.devices[device]
+            if sensor_time_ns < record.newest_sensor_ns - _EPOCH_RESTART_NS:
+                record.clock_offset_ns = None  # a restarted device: a new clock
+            record.newest_sensor_ns = sensor_time_ns
+            offset = now - sensor_time_ns
+            if record.clock_offset_ns is None or offset < record.clock_offset_ns:
+                record.clock_offset_ns = offset
+            completed = record.completed
+            completed[tick] = max(completed.get(tick, now), now)
+            if len(completed) > _RECENT_TICKS:
+                for old in sorted(completed)[: len(completed) - _RECENT_TICKS]:
+                    del completed[old]
+
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        if (decoded := self._decoded(sample)) is None:
+            return
+        device, message = decoded
+        if (sensor_time_ns := _sensor_time_ns(message)) is None:
+            self.malformed += 1
+            return
+        tick = -(-sensor_time_ns // TICK_NS)
+        source = str(message.get("source"))
+        with self._lock:
+            record = self.devices[device]
+            record.arrival_ns.append(now)
+            record.tick.append(tick)
+            record.source.append(SOURCES.index(source) if source in SOURCES else 255)
+            if source != "classifier":
+                return
+            if (completed := record.completed.get(tick)) is not None:
+                record.latency_arrival_ns.append(now)
+                record.latency_ms.append((now - completed) / 1e6)
+            if record.clock_offset_ns is None:
+                return
+            age_ns = now - sensor_time_ns - record.clock_offset_ns
+            record.oldest_command_ms = max(record.oldest_command_ms, age_ns / 1e6)
+            if age_ns > STALE_NS:
+                record.unsafe.append(
+                    {"arrival_ns": now, "seq": message.get("seq"), "age_ms": age_ns / 1e6}
+                )
+
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        if (decoded := self._decoded(sample)) is None:
+            return
+        device, message = decoded
+        with self._lock:
+            self.devices[device].events.append(
+                (now, str(message.get("kind")), dict(message.get("details") or {}))
+            )
+
+    def _on_presence(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        parts = str(sample.key_expr).split("/")
+        if len(parts) != 4:
+            self.malformed += 1
+            return
+        with self._lock:
+            self.presence.append(
+                PresenceChange(now, parts[1], parts[3], sample.kind == zenoh.SampleKind.PUT)
+            )
+
+
+def _sensor_time_ns(message: dict[str, Any]) -> int | None:
+    value = message.get("sensor_time_ns")
+    return value if isinstance(value, int) and value >= 0 else None
