@@ -6,9 +6,7 @@ order), and once the database is usable again the next change succeeds and is au
 
 from __future__ import annotations
 
-import os
 import sqlite3
-import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -23,6 +21,7 @@ from orthosis_services.control_plane.store import BUSY_TIMEOUT_S
 from tests.integration.conftest import Collect, StartService
 from tests.integration.control_plane_harness import DEVICE, StartControlPlane, start_pipeline
 from tests.integration.test_control_plane_config import config_applied, wait_for_device
+from tests.integration.tmpfs import mount, mounted_tmpfs
 
 THRESHOLDS_URL = f"/api/devices/{DEVICE}/thresholds"
 OVERRIDE_URL = f"/api/devices/{DEVICE}/override"
@@ -36,22 +35,10 @@ REFUSAL_BOUND_S = BUSY_TIMEOUT_S + 3.0
 def database_disk(tmp_path: Path) -> Iterator[Path]:
     """A tmpfs for the database, which the test remounts read-only (root only); unmounted
     at the end (request it before the service fixtures, so that they stop first)."""
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs (and remounting it read-only) needs root")
-    mount_point = tmp_path / "database-disk"
-    mount_point.mkdir()
-    if mount(["-t", "tmpfs", "-o", "size=16m", "tmpfs", str(mount_point)]) != 0:
-        pytest.skip("cannot mount a tmpfs here")
-    try:
-        yield mount_point
-    finally:
-        mount(["-o", "remount,rw", str(mount_point)])
-        if subprocess.run(["umount", str(mount_point)], check=False).returncode != 0:
-            subprocess.run(["umount", "-l", str(mount_point)], check=False)
-
-
-def mount(arguments: list[str]) -> int:
-    return subprocess.run(["mount", *arguments], check=False).returncode
+    with mounted_tmpfs(
+        tmp_path / "database-disk", "16m", why="a database disk that goes read-only"
+    ) as disk:
+        yield disk
 
 
 def audit_actions(client: httpx.Client) -> list[tuple[str, object]]:
@@ -149,7 +136,7 @@ def test_a_read_only_database_is_read_and_written_again_once_writable(
     # SQLite keeps the file open for writing, which no remount can take away; so the
     # control plane stops, the filesystem goes read-only, and it starts on it.
     assert control_plane.service.stop() == 0, control_plane.service.log()
-    if mount(["-o", "remount,ro", str(database_disk)]) != 0:
+    if mount(["-o", "remount,ro", str(database_disk)]).returncode != 0:
         pytest.fail("could not remount the database's tmpfs read-only")
     control_plane.restart()
     with control_plane.client() as client:
@@ -172,7 +159,7 @@ def test_a_read_only_database_is_read_and_written_again_once_writable(
         )
         assert client.put(OVERRIDE_URL, json={"pressed": False}).status_code == 200
         assert control_plane.service.process.poll() is None
-        assert mount(["-o", "remount,rw", str(database_disk)]) == 0
+        assert mount(["-o", "remount,rw", str(database_disk)]).returncode == 0
         writable = time.monotonic()
         answer = client.put(THRESHOLDS_URL, json=AGAIN)
         recovery_s = time.monotonic() - writable

@@ -8,8 +8,6 @@ The recorder is off the control path (its subscribers never wait), so no motor i
 
 from __future__ import annotations
 
-import os
-import subprocess
 import threading
 import time
 from collections.abc import Iterator
@@ -22,6 +20,7 @@ from orthosis.wire import keys
 from orthosis.wire.messages import EmgSample, Event, decode, encode
 from orthosis_services.recordings.mcap_reader import McapContents, read_mcap
 from tests.integration.conftest import Collect, StartService
+from tests.integration.tmpfs import mounted_tmpfs
 from tests.mcap_doctor import assert_doctor_passes
 
 DEVICE = "f1"
@@ -44,21 +43,8 @@ def emg(seq: int) -> bytes:
 def small_disk(tmp_path: Path) -> Iterator[Path]:
     """A 2 MiB tmpfs, unmounted at the end (request it before ``start_service``, so that
     the recorder is stopped first)."""
-    if os.geteuid() != 0:
-        pytest.skip("mounting a small tmpfs needs root")
-    mount_point = tmp_path / "small-disk"
-    mount_point.mkdir()
-    mounted = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", f"size={DISK_BYTES}", "tmpfs", str(mount_point)],
-        capture_output=True, text=True, check=False,
-    )  # fmt: skip
-    if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
-    try:
-        yield mount_point
-    finally:
-        if subprocess.run(["umount", str(mount_point)], check=False).returncode != 0:
-            subprocess.run(["umount", "-l", str(mount_point)], check=False)
+    with mounted_tmpfs(tmp_path / "small-disk", str(DISK_BYTES), why="a small disk") as disk:
+        yield disk
 
 
 class PacedPublisher(threading.Thread):

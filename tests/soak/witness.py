@@ -22,6 +22,8 @@ TICK_NS = 10_000_000
 # intent (the motor bridge's own watchdog is 100 ms). A tick's age is the arrival's wall
 # time minus the tick's sensor time, less the device's clock offset: the smallest such
 # difference any of its sensor readings showed (its fastest delivery).
+# (The motor bridge estimates the same age with its own ``SensorClock``; the witness keeps
+# an estimate of its own on purpose, so that it does not judge the bridge by the bridge's code.)
 STALE_NS = 100_000_000
 _EPOCH_RESTART_NS = 1_000_000_000  # sensor time this far back: the device restarted
 SOURCES = ("classifier", "override", "watchdog", "calibration")
@@ -94,14 +96,21 @@ class BusWitness:
             return None
         return device, message
 
-    def _on_sensor(self, sample: zenoh.Sample) -> None:
-        now = time.time_ns()
+    def _timed(self, sample: zenoh.Sample) -> tuple[str, dict[str, Any], int] | None:
+        """A sensor-timed message: its device, its fields and its ``sensor_time_ns``."""
         if (decoded := self._decoded(sample)) is None:
-            return
+            return None
         device, message = decoded
         if (sensor_time_ns := _sensor_time_ns(message)) is None:
             self.malformed += 1
+            return None
+        return device, message, sensor_time_ns
+
+    def _on_sensor(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        if (timed := self._timed(sample)) is None:
             return
+        device, _, sensor_time_ns = timed
         tick = -(-sensor_time_ns // TICK_NS)  # the tick a reading completes
         with self._lock:
             record = self.devices[device]
@@ -119,12 +128,9 @@ class BusWitness:
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         now = time.time_ns()
-        if (decoded := self._decoded(sample)) is None:
+        if (timed := self._timed(sample)) is None:
             return
-        device, message = decoded
-        if (sensor_time_ns := _sensor_time_ns(message)) is None:
-            self.malformed += 1
-            return
+        device, message, sensor_time_ns = timed
         tick = -(-sensor_time_ns // TICK_NS)
         source = str(message.get("source"))
         with self._lock:
