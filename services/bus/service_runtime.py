@@ -128,6 +128,9 @@ def stop_on_signals(stop: threading.Event) -> Iterator[threading.Event]:
 
 def open_session(settings: BusSettings) -> zenoh.Session:
     """Open a session or raise ``BusConnectionError`` saying where it tried to connect."""
+    # Zenoh's own warnings (a refused link, a dropped route) go to the service's log;
+    # RUST_LOG, when set, chooses more (e.g. RUST_LOG=zenoh=debug).
+    zenoh.init_log_from_env_or("warn")
     try:
         return zenoh.open(make_zenoh_config(settings))
     except zenoh.ZError as error:

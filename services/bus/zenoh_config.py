@@ -113,7 +113,21 @@ def make_zenoh_config(settings: BusSettings) -> zenoh.Config:
     config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
     if json.loads(config.get_json(_QUEUE_SIZES)) == _ZENOH_QUEUE_SIZES:  # a file's own win
         config.insert_json5(_QUEUE_SIZES, json.dumps(_QUEUE_SIZES_OF_OURS))
+    if json.loads(config.get_json(_AUTOCONNECT_STRATEGY)) is None:  # a file's own wins
+        config.insert_json5(_AUTOCONNECT_STRATEGY, json.dumps(_ONE_DIALS_EACH_PEER))
     return config
+
+
+# Peers that learn of each other by gossip both dial by default ("always"). Two peers that
+# start (or restart) together then dial each other at once; with user/password
+# authentication each side can refuse the other's attempt as a duplicate (Close(INVALID),
+# zenoh#2577), which leaves the pair with no link. Zenoh does not retry a scouted peer
+# until the gossip changes again, and since 1.9 a router does not forward between two peers
+# of its region, so a stage stopped receiving its input until some other service restarted
+# (seen after start-up and after the gateway and standardiser were killed together). With
+# "greater-zid" only one of the two dials.
+_AUTOCONNECT_STRATEGY = "scouting/gossip/autoconnect_strategy"
+_ONE_DIALS_EACH_PEER = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 
 
 # Zenoh queues two batches per priority and drops a DROP message that finds both full for

@@ -15,22 +15,27 @@ from tests.soak.analysis import FIRMWARE_HOLDS, INTENT_CHAIN
 from tests.soak.faults import Fault
 from tests.soak.run import SoakPlan, run_soak
 
-# Not here: the gateway and the standardiser killed together. After it the pipeline
-# sometimes never produced features again (2 of 6 runs on 2026-12-24); an open bug, not a
-# flaky test, and reported as such (docs/faults.md).
+# The gateway and the standardiser killed together, three times: two peers restarting at
+# once used to dial each other at once and end with no link, so features never came back
+# (the fix and its story: orthosis_services.bus.zenoh_config). One kill showed it in about
+# half the runs, so the test repeats it.
+PEERS_TOGETHER = Fault("kill", ("gateway", "standardiser"))
 EVERY_FAULT = (
     Fault("kill", ("inference",)),
+    PEERS_TOGETHER,
     Fault("kill", ("motor_bridge",)),
     Fault("freeze", ("device_emulator",), 2.0),  # a stalled source, then its backlog
     Fault("starve", ("motor_bridge",), 3.0),
+    PEERS_TOGETHER,
     Fault("kill", ("oracle", "recorder")),
     Fault("kill", ("inference", "motor_bridge")),
     Fault("kill", ("control_plane",)),
+    PEERS_TOGETHER,
     Fault("kill", ("device_emulator",)),
 )
 
 
-@pytest.mark.timeout(900)  # eight faults, each given up to a minute to recover
+@pytest.mark.timeout(1200)  # eleven faults, each given up to a minute to recover
 def test_every_fault_holds_the_motor_and_the_system_comes_back(tmp_path: Path) -> None:
     plan = SoakPlan(minutes=2.0, devices=2, seed=3, faults=EVERY_FAULT)
     figures = run_soak(plan, tmp_path / "soak")

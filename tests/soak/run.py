@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 import random
 import time
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +21,7 @@ from tests.soak import analysis
 from tests.soak.faults import Fault, Injection, inject
 from tests.soak.resources import MemorySampler
 from tests.soak.therapist import Therapist, therapist_token
-from tests.soak.witness import BusWitness
+from tests.soak.witness import SOURCES, BusWitness, DeviceRecord, PresenceChange
 
 logger = logging.getLogger("soak")
 
@@ -143,7 +144,22 @@ def _wait_for_the_loop(witness: BusWitness, devices: list[str]) -> int:
             if at is not None:
                 return at
         time.sleep(_POLL_S)
-    raise TimeoutError(f"no device ran its classifier loop within {WARM_UP_TIMEOUT_S} s")
+    records, presence = witness.snapshot()
+    raise TimeoutError(
+        f"not every device ran its classifier loop within {WARM_UP_TIMEOUT_S} s: "
+        + "; ".join(_what_arrived(device, records.get(device), presence) for device in devices)
+    )
+
+
+def _what_arrived(
+    device: str, record: DeviceRecord | None, presence: Sequence[PresenceChange]
+) -> str:
+    """What the monitor saw of ``device``: its motor commands by source, who is present."""
+    present = sorted({c.service for c in presence if c.device == device and c.alive})
+    if record is None:
+        return f"{device}: no motor command, present {present}"
+    sources = Counter(SOURCES[index] for index in record.source)
+    return f"{device}: motor commands {dict(sources)}, present {present}"
 
 
 def _await_recovery(witness: BusWitness, injection: Injection) -> None:

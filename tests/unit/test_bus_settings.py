@@ -70,3 +70,18 @@ def test_invalid_bus_settings_are_refused() -> None:
         bus.BusSettings(connect=["127.0.0.1:7447"])
     with pytest.raises(ValueError, match="needs at least one connect endpoint"):
         bus.BusSettings(mode="client", connect=[])
+
+
+def test_of_two_gossiping_peers_only_one_dials_unless_a_config_file_says_otherwise(
+    tmp_path: Path,
+) -> None:
+    # Both dialling at once left pairs of peers with no link (zenoh_config explains).
+    key = "scouting/gossip/autoconnect_strategy"
+    config = bus.make_zenoh_config(bus.BusSettings(mode="peer"))
+    assert json.loads(config.get_json(key)) == {
+        "peer": {"to_router": "always", "to_peer": "greater-zid"}
+    }
+    own = tmp_path / "zenoh.json5"
+    own.write_text('{scouting: {gossip: {autoconnect_strategy: {peer: {to_peer: "always"}}}}}')
+    config = bus.make_zenoh_config(bus.BusSettings(mode="peer", config_file=own))
+    assert json.loads(config.get_json(key))["peer"]["to_peer"] == "always"
