@@ -1,0 +1,95 @@
+"""The soak's own judgement (``tests.soak``): what it calls a tick lost, a hold, a recovery,
+and the faults its command line accepts. The soak tests the system by these rules, so they
+are tested on records built by hand."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from tests.soak import analysis
+from tests.soak.__main__ import parse_fault
+from tests.soak.faults import Fault, Injection
+from tests.soak.witness import SOURCES, DeviceRecord, PresenceChange
+
+MS = 1_000_000
+
+
+def record_of(commands: list[tuple[int, int, str]]) -> DeviceRecord:
+    """A device's record from (arrival ms, tick, source) triples."""
+    record = DeviceRecord()
+    for arrival_ms, tick, source in commands:
+        record.arrival_ns.append(arrival_ms * MS)
+        record.tick.append(tick)
+        record.source.append(SOURCES.index(source))
+    return record
+
+
+def classifier_run(first_tick: int, count: int, from_ms: int) -> list[tuple[int, int, str]]:
+    return [(from_ms + 10 * i, first_tick + i, "classifier") for i in range(count)]
+
+
+def test_a_gap_outside_every_fault_window_is_lost_and_one_inside_is_excused() -> None:
+    record = record_of(
+        classifier_run(0, 10, 0)  # ticks 0..9
+        + classifier_run(13, 5, 130)  # 10..12 lost, at 130 ms: no window there
+        + classifier_run(30, 5, 300)  # 18..29 lost, across the window below
+    )
+    gaps: list[tuple[int, int]] = []
+    outside, inside = analysis.ticks_lost(record, [(200 * MS, 250 * MS)], 0, gaps)
+    assert (outside, inside) == (3, 12)
+    assert gaps == [(130 * MS, 3)]
+
+
+def test_a_device_that_restarts_its_clock_loses_no_ticks() -> None:
+    record = record_of(classifier_run(50_000, 5, 0) + classifier_run(0, 5, 100))
+    assert analysis.ticks_lost(record, [], 0) == (0, 0)
+
+
+def test_recovery_needs_every_killed_service_present_again_and_a_run_of_classifier_ticks() -> None:
+    fault = Injection(Fault("kill", ("gateway",)), {}, started_ns=1_000 * MS, ended_ns=1_000 * MS)
+    ticks = analysis.RECOVERED_RUN_TICKS
+    record = record_of(
+        [*classifier_run(0, 10, 0), (1_100, 10, "watchdog"), *classifier_run(200, ticks, 2_000)]
+    )
+    assert analysis.recovered_at(fault, {"d1": record}, []) is None  # never seen back
+    back = [PresenceChange(1_500 * MS, "d1", "gateway", alive=True)]
+    completed = (2_000 + 10 * (ticks - 1)) * MS
+    assert analysis.recovered_at(fault, {"d1": record}, back) == completed
+    short = record_of(classifier_run(200, ticks - 1, 2_000))
+    assert analysis.recovered_at(fault, {"d1": short}, back) is None
+
+
+def test_a_hold_is_the_bridges_first_watchdog_command_after_the_fault() -> None:
+    fault = Injection(Fault("kill", ("inference",)), {}, started_ns=1_000 * MS)
+    record = record_of([(900, 1, "watchdog"), (1_050, 2, "classifier"), (1_097, 3, "watchdog")])
+    assert analysis.hold_ms(fault, {"d1": record}, until_ns=5_000 * MS) == 97.0
+    off_the_path = Injection(Fault("kill", ("recorder",)), {}, started_ns=1_000 * MS)
+    assert analysis.hold_ms(off_the_path, {"d1": record}, until_ns=5_000 * MS) is None
+
+
+@pytest.mark.parametrize(
+    ("text", "fault"),
+    [
+        ("kill:gateway+standardiser", Fault("kill", ("gateway", "standardiser"))),
+        ("freeze:inference:2", Fault("freeze", ("inference",), 2.0)),
+        ("starve:motor_bridge:3.5", Fault("starve", ("motor_bridge",), 3.5)),
+    ],
+)
+def test_the_command_line_names_faults(text: str, fault: Fault) -> None:
+    assert parse_fault(text) == fault
+
+
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [
+        ("bake:gateway", "KIND:SERVICE"),
+        ("kill:", "KIND:SERVICE"),
+        ("kill:gateway+nobody", "nobody"),
+        ("freeze:inference:soon", "'soon' is not seconds"),
+    ],
+)
+def test_a_malformed_fault_is_refused_naming_what_is_wrong(text: str, named: str) -> None:
+    with pytest.raises(argparse.ArgumentTypeError, match=named):
+        parse_fault(text)
