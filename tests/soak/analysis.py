@@ -165,21 +165,26 @@ def latency_p99_ms(
 
 
 # The bridge judges an intent's age when it acts; the monitor sees the command after its
-# trip here (p99 of the whole sensor → command path is under 20 ms on this machine).
+# trip here, which the witness subtracts (the fastest trip of the bridge's motor states just
+# before). What the margin still covers: the bridge learns its clock offset from features,
+# which reach it a few ms after the sensor readings the monitor learns from, and it may act a
+# little before it publishes. Without subtracting the trip, a CI run on a loaded host saw
+# commands 121 and 124 ms old on arrival, of ticks the bridge had taken as under 100 ms.
 DELIVERY_MARGIN_MS = 20.0
 
 
 def unsafe_commands(
     unsafe: list[dict[str, object]], injections: Sequence[Injection], from_ns: int
 ) -> tuple[list[dict[str, object]], list[dict[str, object]]]:
-    """(unsafe, late only on the bus): classifier commands that reached the monitor more than
-    the bridge's watchdog plus ``DELIVERY_MARGIN_MS`` after their tick was sensed. Those while
+    """(unsafe, late only on the bus): classifier commands that left the motor bridge more
+    than its watchdog plus ``DELIVERY_MARGIN_MS`` after their tick was sensed (the age on
+    arrival at the monitor, less the trip the bridge's messages were taking then). Those while
     the motor bridge itself was frozen or starved are set apart: it wrote the motor's command
     to the device before it published the message, and only the message waited."""
     counted: list[dict[str, object]] = []
     bus_only: list[dict[str, object]] = []
     for event in unsafe:
-        if float(event["age_ms"]) <= STALE_NS / 1e6 + DELIVERY_MARGIN_MS:  # type: ignore[arg-type]
+        if float(event["age_at_bridge_ms"]) <= STALE_NS / 1e6 + DELIVERY_MARGIN_MS:  # type: ignore[arg-type]
             continue
         arrival = int(event["arrival_ns"])  # type: ignore[call-overload]
         if arrival < from_ns:

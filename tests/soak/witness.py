@@ -9,7 +9,7 @@ import json
 import threading
 import time
 from array import array
-from collections import defaultdict
+from collections import defaultdict, deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,6 +28,10 @@ STALE_NS = 100_000_000
 _EPOCH_RESTART_NS = 1_000_000_000  # sensor time this far back: the device restarted
 SOURCES = ("classifier", "override", "watchdog", "calibration")
 _RECENT_TICKS = 400  # sensor completions kept for latency (4 s of ticks per device)
+# A command's trip from the bridge is taken as the fastest trip of the bridge's motor states
+# (stamped with its wall clock when published) that arrived in this span before it: the
+# least that can be subtracted, so the age at the bridge is never under-estimated.
+_TRIP_SPAN_NS = 100_000_000
 
 
 @dataclass
@@ -45,6 +49,9 @@ class DeviceRecord:
     clock_offset_ns: int | None = None  # min(arrival wall ns − sensor ns) this epoch
     newest_sensor_ns: int = 0
     oldest_command_ms: float = 0.0  # the largest age of a classifier command seen
+    # (arrival, arrival − the bridge's wall_time_ns) of its recent motor states: how long
+    # the bridge's messages take to reach the monitor now.
+    bridge_trips: deque[tuple[int, int]] = field(default_factory=deque)
 
 
 @dataclass(frozen=True)
@@ -68,6 +75,7 @@ class BusWitness:
         self._subscribers = [
             session.declare_subscriber(f"{root}/*/sensors/*", self._on_sensor),
             session.declare_subscriber(f"{root}/*/motor/command", self._on_command),
+            session.declare_subscriber(f"{root}/*/motor/state", self._on_motor_state),
             session.declare_subscriber(f"{root}/*/events", self._on_event),
         ]
         self._presence = session.liveliness().declare_subscriber(
@@ -148,9 +156,31 @@ class BusWitness:
             age_ns = now - sensor_time_ns - record.clock_offset_ns
             record.oldest_command_ms = max(record.oldest_command_ms, age_ns / 1e6)
             if age_ns > STALE_NS:
+                trips = [
+                    trip for arrival, trip in record.bridge_trips if arrival >= now - _TRIP_SPAN_NS
+                ]
+                trip_ns = max(0, min(trips)) if trips else 0
                 record.unsafe.append(
-                    {"arrival_ns": now, "seq": message.get("seq"), "age_ms": age_ns / 1e6}
-                )
+                    {
+                        "arrival_ns": now, "seq": message.get("seq"), "age_ms": age_ns / 1e6,
+                        "trip_ms": trip_ns / 1e6, "age_at_bridge_ms": (age_ns - trip_ns) / 1e6,
+                    }
+                )  # fmt: skip
+
+    def _on_motor_state(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        if (decoded := self._decoded(sample)) is None:
+            return
+        device, message = decoded
+        published_ns = message.get("wall_time_ns")
+        if not isinstance(published_ns, int):
+            self.malformed += 1
+            return
+        with self._lock:
+            trips = self.devices[device].bridge_trips
+            trips.append((now, now - published_ns))
+            while trips[0][0] < now - _TRIP_SPAN_NS:
+                trips.popleft()
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         now = time.time_ns()

@@ -11,7 +11,7 @@ import pytest
 from tests.soak import analysis
 from tests.soak.__main__ import parse_fault
 from tests.soak.faults import Fault, Injection
-from tests.soak.witness import SOURCES, DeviceRecord, PresenceChange
+from tests.soak.witness import SOURCES, STALE_NS, DeviceRecord, PresenceChange
 
 MS = 1_000_000
 
@@ -93,3 +93,30 @@ def test_the_command_line_names_faults(text: str, fault: Fault) -> None:
 def test_a_malformed_fault_is_refused_naming_what_is_wrong(text: str, named: str) -> None:
     with pytest.raises(argparse.ArgumentTypeError, match=named):
         parse_fault(text)
+
+
+def test_a_command_is_unsafe_by_its_age_when_it_left_the_bridge() -> None:
+    limit = STALE_NS / 1e6 + analysis.DELIVERY_MARGIN_MS
+    late_on_arrival: dict[str, object] = {
+        "arrival_ns": 2_000 * MS,
+        "age_ms": limit + 10,
+        "trip_ms": 15.0,
+    }
+    late_on_arrival["age_at_bridge_ms"] = limit - 5  # the trip here made it look late
+    stale: dict[str, object] = {
+        "arrival_ns": 2_100 * MS,
+        "age_ms": limit + 10,
+        "age_at_bridge_ms": limit + 1,
+    }
+    before_the_loop: dict[str, object] = {
+        "arrival_ns": 500 * MS,
+        "age_ms": limit + 50,
+        "age_at_bridge_ms": limit + 50,
+    }
+    counted, bus_only = analysis.unsafe_commands(
+        [late_on_arrival, stale, before_the_loop], [], from_ns=1_000 * MS
+    )
+    assert (counted, bus_only) == ([stale], [])
+    starved = Injection(Fault("starve", ("motor_bridge",), 3.0), {}, started_ns=1_900 * MS)
+    starved.figures["recovered_ns"] = 3_000 * MS
+    assert analysis.unsafe_commands([stale], [starved], from_ns=1_000 * MS) == ([], [stale])
