@@ -25,6 +25,7 @@ READY_TIMEOUT_S = 30.0
 PING_TIMEOUT_S = 5.0  # generous: each wait ends with the datagram
 FROZEN_S = 5 * INTERVAL_S  # no ping in five intervals while stopped
 STOP_TIMEOUT_S = 15.0
+PRESENCE_TIMEOUT_S = 5.0
 
 # service (package and liveliness name) → its arguments beside --device d1. One per kind of
 # loop that beats: serve_devices (motor bridge), the recorder's writer, the gateway's
@@ -119,6 +120,15 @@ def start(
     return process
 
 
+def presence_seen(session: zenoh.Session, key: str, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if any(reply.ok is not None for reply in session.liveliness().get(key, timeout=1.0)):
+            return True
+        time.sleep(0.1)
+    return False
+
+
 def wait_stopped(process: subprocess.Popen[bytes]) -> None:
     """Block until the kernel reports the child stopped (not reaped: Popen still owns it)."""
     _, status = os.waitpid(process.pid, os.WUNTRACED)
@@ -140,9 +150,10 @@ def test_the_watchdog_pings_only_while_the_service_runs(
 ) -> None:
     process = start(systemd, router_endpoint, service, tmp_path)
     systemd.expect("READY=1", READY_TIMEOUT_S)
-    # Ready means present: the tokens are there when systemd hears of it.
-    tokens = list(session.liveliness().get(keys.alive("d1", service), timeout=5.0))
-    assert [reply.ok for reply in tokens if reply.ok is not None], systemd.log()
+    # Ready means present: the tokens are declared when systemd hears of it. Their
+    # declaration then travels to the router, so a query sent at once can overtake it (it
+    # did once in CI): ask until the router has it.
+    assert presence_seen(session, keys.alive("d1", service), PRESENCE_TIMEOUT_S), systemd.log()
 
     for _ in range(3):
         systemd.expect("WATCHDOG=1", PING_TIMEOUT_S)
