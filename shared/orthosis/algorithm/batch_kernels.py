@@ -28,17 +28,17 @@ NOT_FINITE = N_CLASSES  # ``best`` code: the top score is ±inf or NaN, so Φ is
 _Function = TypeVar("_Function", bound=Callable[..., Any])
 
 
-def _compiled(function: _Function) -> _Function:
+def compiled(function: _Function) -> _Function:
     """Compile with numba (no fast-math: IEEE operations as written), cached on disk."""
     return cast(_Function, numba.njit(cache=True, nogil=True)(function))
 
 
 def _inlined(function: _Function) -> _Function:
-    """As ``_compiled``, and inlined where it is called (a hot inner step)."""
+    """As ``compiled``, and inlined where it is called (a hot inner step)."""
     return cast(_Function, numba.njit(cache=True, nogil=True, inline="always")(function))
 
 
-@_compiled
+@compiled
 def plan_ranges(
     fresh: NDArray[np.int64],
     target: int,
@@ -66,7 +66,7 @@ def plan_ranges(
     return size, lowest
 
 
-@_compiled
+@compiled
 def shifted_scores(
     weights: FloatArray,
     intercepts: FloatArray,
@@ -125,7 +125,7 @@ def _slide(source: FloatArray, target: FloatArray, span: int, old: float, new: f
             target[j] = here if (here < new) | (before >= old) else max(before, new)
 
 
-@_compiled
+@compiled
 def _median_sorted(window: FloatArray, size: int, first: int) -> float:
     """``np.median`` of the sorted ``window[first : first + size]``: the middle value, or the
     mean (a + b) / 2 of the middle two."""
@@ -135,7 +135,7 @@ def _median_sorted(window: FloatArray, size: int, first: int) -> float:
     return float((window[first + half - 1] + window[first + half]) / 2.0)
 
 
-@_compiled
+@compiled
 def _moving_median_slow(
     values: FloatArray, base: int, offset: int, lo: int, hi: int, span: int, out: FloatArray
 ) -> None:
@@ -172,7 +172,7 @@ def _moving_median_slow(
             out[index - offset] = math.nan if nans else _median_sorted(window, size, 0)
 
 
-@_compiled
+@compiled
 def _moving_median(
     values: FloatArray,
     base: int,
@@ -221,7 +221,7 @@ def _moving_median(
     return True
 
 
-@_compiled
+@compiled
 def normalise_and_filter(
     exponentials: FloatArray,
     best: NDArray[np.int8],
@@ -277,7 +277,7 @@ def normalise_and_filter(
         window_ticks[i] = chunk_start + hi[i] - 1 if kept else -1
 
 
-@_compiled
+@compiled
 def fill_entropies(
     filtered: FloatArray,
     logarithms: FloatArray,
@@ -365,7 +365,7 @@ def _summarise(
         agreed[t] = lowest[t] if (highest[t] >= 0) & (lowest[t] == highest[t]) else NO_LABEL
 
 
-@_compiled
+@compiled
 def scan_ticks(
     filtered: FloatArray,
     entropies: FloatArray,

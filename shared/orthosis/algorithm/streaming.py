@@ -17,21 +17,14 @@ import numpy as np
 from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
 from orthosis.algorithm.armband_alignment import ArmbandAligner, Realignment
 from orthosis.algorithm.class_tracking import ClassTracker, MeanUpdate, shift_learner_means
-from orthosis.algorithm.ensemble import (
-    NO_LABEL,
-    Ensemble,
-    combine,
-    entropy,
-    learner_probabilities,
-    oracle_labels,
-    threshold_intents,
-)
+from orthosis.algorithm.ensemble import NO_LABEL, Ensemble, oracle_labels
 from orthosis.algorithm.learner_document import (
     LearnerDocument,
     ensemble_from_documents,
     ensemble_to_documents,
 )
 from orthosis.algorithm.linear_discriminant import update
+from orthosis.algorithm.step_kernels import decide_tick, filter_tick, shifted_scores
 from orthosis.array_types import FloatArray
 from orthosis.errors import InvalidInputError
 from orthosis.intents import (
@@ -86,6 +79,7 @@ class InferenceState:
         self.ensemble = ensemble
         self._regularisation = config.covariance_regularisation
         self._stacked = ensemble.stacked(self._regularisation)
+        self._window = np.empty(self.window)  # filter_tick's scratch
 
     def adopt(self, ensemble: Ensemble) -> None:
         """Swap in an updated ensemble between ticks; the raw history stays, as in the paper."""
@@ -98,24 +92,35 @@ class InferenceState:
         self._stacked = ensemble.stacked(self._regularisation)
 
     def step(self, features: FloatArray, config: AlgorithmConfig) -> TickOutput:
-        """One tick on the standardised feature vector ``features`` (d,)."""
-        raw = learner_probabilities(self._stacked, features[:, None])
-        self.history[:, :, self.position] = raw[:, :, 0]
-        self.position = (self.position + 1) % self.window
+        """One tick on the standardised feature vector ``features`` (d,): the numpy kernels
+        of ``ensemble`` on one column (``learner_probabilities``, ``trailing_median``,
+        ``entropy``, ``combine``, ``threshold_intents``), compiled (``step_kernels``)."""
+        stacked, shape = self._stacked, self.history.shape[:2]
+        scores = np.empty(shape)
+        shifted_scores(stacked.weights, stacked.intercepts, stacked.used, features, scores)
+        np.exp(scores, out=scores)
         self.filled = min(self.filled + 1, self.window)
-        filtered = trailing_median(self.history[:, :, : self.filled])[:, :, None]
-        entropies = entropy(filtered)
-        ensemble = combine(filtered, entropies, config.oracle.correction_entropy)
+        filtered, logarithms = np.empty(shape), np.empty(shape)
+        filter_tick(
+            scores, self.history, self.position, self.filled, self._window, filtered, logarithms
+        )
+        self.position = (self.position + 1) % self.window
+        np.log(logarithms, out=logarithms)
+        entropies, ensemble = np.empty(shape[0]), np.empty(N_CLASSES)
+        thresholds = np.array(config.thresholds.as_tuple())
+        correction = config.oracle.correction_entropy
         intent = Intent(
-            int(threshold_intents(ensemble, config.thresholds.as_tuple(), self.intent)[0])
+            decide_tick(
+                filtered, logarithms, correction, thresholds, int(self.intent), entropies, ensemble
+            )
         )
         self.intent = intent
         self.command = next_motor_command(intent, self.command)
         output = TickOutput(
             tick=self.tick,
-            filtered=filtered[:, :, 0],
-            entropies=entropies[:, 0],
-            ensemble=ensemble[:, 0],
+            filtered=filtered,
+            entropies=entropies,
+            ensemble=ensemble,
             intent=intent,
             command=self.command,
         )
