@@ -55,7 +55,7 @@ from orthosis_services.bus.errors import (
     PresenceTimeoutError,
     ServiceError,
 )
-from orthosis_services.bus.presence import Presence, wait_for_presence
+from orthosis_services.bus.presence import Presence, wait_for_presence, wait_until_reachable
 from orthosis_services.bus.publisher import Delivery, EventPublisher, TypedPublisher, publish
 from orthosis_services.bus.query import query_into
 from orthosis_services.bus.rejections import RejectionCounter, RejectionKey, RejectionReporter
@@ -153,4 +153,5 @@ __all__ = [
     "stop_on_signals",
     "topic_of",
     "wait_for_presence",
+    "wait_until_reachable",
 ]

@@ -12,12 +12,12 @@ class BusConnectionError(ServiceError):
 
 
 class PresenceTimeoutError(ServiceError, TimeoutError):
-    """Expected liveliness tokens did not all appear before the deadline."""
+    """Expected liveliness tokens did not all appear before the deadline, or (``unreachable``)
+    their services did not all answer a query over the data path."""
 
-    def __init__(self, missing: list[str], timeout_s: float) -> None:
-        super().__init__(
-            f"liveliness tokens still missing after {timeout_s:g} s: {', '.join(sorted(missing))}"
-        )
+    def __init__(self, missing: list[str], timeout_s: float, *, unreachable: bool = False) -> None:
+        noun = "services unreachable" if unreachable else "liveliness tokens still missing"
+        super().__init__(f"{noun} after {timeout_s:g} s: {', '.join(sorted(missing))}")
         self.missing = sorted(missing)
 
 

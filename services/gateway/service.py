@@ -39,6 +39,7 @@ from orthosis_services.bus import (
     ServiceError,
     TypedPublisher,
     wait_for_presence,
+    wait_until_reachable,
 )
 from orthosis_services.bus.stream_publisher import BatchSink, StreamPublisher
 from orthosis_services.bus.systemd_notify import LIVENESS
@@ -400,11 +401,17 @@ class Gateway:
         if not wanted:
             return True
         logger.info("waiting for %s", ", ".join(wanted))
-        while not stop.is_set():
-            LIVENESS.beat()
-            try:
-                wait_for_presence(self._session, wanted, timeout_s=1.0)
-                return True
-            except PresenceTimeoutError:
-                continue
-        return False
+        # Present first (the router knows), then reachable: a reading sent before this
+        # process and the service have linked would reach nobody (``presence``).
+        for wait in (wait_for_presence, wait_until_reachable):
+            warned = False
+            while not stop.is_set():
+                LIVENESS.beat()
+                try:
+                    wait(self._session, wanted, 1.0)
+                    break
+                except PresenceTimeoutError as error:
+                    if wait is wait_until_reachable and not warned:
+                        logger.warning("%s; still asking", error)
+                        warned = True
+        return not stop.is_set()

@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 
 import zenoh
 
+from orthosis.algorithm import step_kernels
 from orthosis.model.model_file import Model
 from orthosis_services.bus.device_runner import IDLE_WAKE_S, DeviceContext, serve_devices
 from orthosis_services.inference.device_inference import SERVICE, DeviceInference, barrier_for
@@ -36,6 +37,7 @@ class InferenceService:
 
     def serve(self, stop: threading.Event) -> None:
         session, settings = self._session, self._settings
+        step_kernels.warm_up()  # before the service says it is ready
         serve_devices(
             session, stop, SERVICE, settings, self._open_device,
             start=self._resume, wake_s=self._wake_s, step=self._advance,

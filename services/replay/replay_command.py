@@ -48,6 +48,9 @@ logger = logging.getLogger(__name__)
 PROG = "orthosis replay"
 SERVICE = "replay"
 DEFAULT_LOCKSTEP_WINDOW = 8
+# Whom a lockstep replay trades with directly: its readings go to the standardiser, the
+# motor commands it paces itself by come from the motor bridge.
+LOCKSTEP_PARTNERS = ("standardiser", "motor_bridge")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -79,7 +82,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     window.add_argument("--end", type=float, default=None, metavar="S", help="until (the end)")
     parser.add_argument(
         "--wait-for", action="append", default=[], metavar="SERVICE",
-        help="start once these services are present for every replayed device, repeatable",
+        help="start once these services are present and reachable for every replayed device, "
+        "repeatable (lockstep default: " + " and ".join(LOCKSTEP_PARTNERS) + ")",
     )  # fmt: skip
     parser.add_argument(
         "--progress", action=argparse.BooleanOptionalAction, default=None,
@@ -136,6 +140,14 @@ def recorded_sources(args: argparse.Namespace) -> dict[str, RecordedSource]:
     return sources
 
 
+def wait_for(args: argparse.Namespace) -> list[str]:
+    """The services to await: as given, or in lockstep the two it trades with directly (a
+    tick sent before they are reachable is lost, and lockstep would wait for it forever)."""
+    if args.wait_for or args.pacing != "lockstep":
+        return list(args.wait_for)
+    return list(LOCKSTEP_PARTNERS)
+
+
 def warn(text: str) -> None:
     """What the replay found wrong in a recording it still replays, on stderr."""
     print(f"{PROG}: warning: {text}", file=sys.stderr)
@@ -148,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
         settings = GatewaySettings(
             devices=list(sources), source="simulated", recordings=[], ports=[],
             pacing=args.pacing, speed=args.speed, lockstep_timeout_s=args.lockstep_timeout_s,
-            lockstep_window=args.lockstep_window, wait_for=args.wait_for, linger=False,
+            lockstep_window=args.lockstep_window, wait_for=wait_for(args), linger=False,
         )  # fmt: skip
         bus = bus_settings_from_args(args)
     except (InvalidInputError, ValueError) as error:  # RecordingsError is an InvalidInputError

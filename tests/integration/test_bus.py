@@ -237,6 +237,22 @@ def test_presence_is_waited_for_and_times_out_naming_the_missing(
         assert missing.value.missing == [keys.alive("d3", "svc")]
 
 
+def test_a_present_service_answers_over_the_data_path_until_it_closes(
+    session: zenoh.Session, router_endpoint: str
+) -> None:
+    with zenoh.open(client_config(router_endpoint)) as service_session:
+        presence = bus.Presence(service_session, "svc", ["d1", "d2"])
+        bus.wait_until_reachable(session, presence.keys, timeout_s=10.0)
+        with pytest.raises(bus.PresenceTimeoutError) as unreachable:
+            bus.wait_until_reachable(session, [*presence.keys, keys.alive("d3", "svc")], 0.5)
+        assert unreachable.value.missing == [keys.alive("d3", "svc")]
+        assert "unreachable" in str(unreachable.value)
+        presence.close()
+        with pytest.raises(bus.PresenceTimeoutError) as closed:
+            bus.wait_until_reachable(session, presence.keys, 0.5)
+        assert closed.value.missing == presence.keys
+
+
 def test_query_into_feeds_replies_through_the_inbox(
     session: zenoh.Session, router_endpoint: str
 ) -> None:

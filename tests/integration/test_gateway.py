@@ -31,7 +31,7 @@ from orthosis.wire.messages import (
     MotorPositionSample,
     PressureSample,
 )
-from orthosis_services.bus import wait_for_presence
+from orthosis_services.bus import Presence, wait_for_presence
 from tests.integration.conftest import (
     READY_TIMEOUT_S,
     Collect,
@@ -106,9 +106,10 @@ class Streams:
             collector.drain()
 
 
-def go(session: zenoh.Session, device: str = "d1") -> zenoh.LivelinessToken:
-    """The test's own readiness, which a gateway started with ``--wait-for test`` awaits."""
-    return session.liveliness().declare_token(keys.alive(device, "test"))
+def go(session: zenoh.Session, device: str = "d1") -> Presence:
+    """The test's own readiness, which a gateway started with ``--wait-for test`` awaits
+    (present, and answering over the data path)."""
+    return Presence(session, "test", [device])
 
 
 def wait_exit(process: ServiceProcess, timeout_s: float = 30.0) -> int:
@@ -136,7 +137,7 @@ def test_a_csv_recording_is_published_per_modality_with_labels(
         ["motor", "imu", "pressure", "label", "emg"], 60
     )
     assert wait_exit(gateway) == 0
-    token.undeclare()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
+    token.close()
     streams.expect_all(60, 60)
     streams.drain_all()
     expected_times = [i * 10 * MS for i in range(60)]
@@ -175,7 +176,7 @@ def test_realtime_pacing_follows_sensor_time(
     wait_for_presence(session, [keys.alive("d1", "gateway")], timeout_s=5.0)
     assert gateway.process.poll() is None
     assert gateway.stop() == 0
-    token.undeclare()  # type: ignore[no-untyped-call]
+    token.close()
 
 
 def play_motor_bridge(
@@ -213,7 +214,7 @@ def test_lockstep_publishes_each_tick_after_the_previous_motor_command(
     play_motor_bridge(session, streams, range(30))
     streams.event("source_finished")
     assert wait_exit(gateway) == 0
-    token.undeclare()  # type: ignore[no-untyped-call]
+    token.close()
     streams.expect_all(30, 30)
     streams.drain_all()
     for collector in (streams.motor, streams.imu, streams.pressure, streams.labels):
@@ -240,7 +241,7 @@ def test_lockstep_times_out_with_an_event_and_exit_code_1(
         timeout = streams.event("lockstep_timeout", tick=12)
         assert timeout.severity == "error"
         assert process.wait(30) == 1, log_path.read_text()
-        token.undeclare()  # type: ignore[no-untyped-call]
+        token.close()
     finally:
         if process.poll() is None:
             process.kill()
@@ -277,7 +278,7 @@ def test_the_simulated_subject_streams_one_seed_per_device(
         assert all(m.device == streams.emg.seen[0].device for m in streams.emg.seen)
     assert wait_exit(gateway) == 0
     for token in tokens:
-        token.undeclare()  # type: ignore[no-untyped-call]
+        token.close()
 
 
 @pytest.fixture

@@ -116,3 +116,18 @@ def decide_tick(
     p0, p1, p2 = ensemble[0], ensemble[1], ensemble[2]
     best = 0 if (p0 >= p1) & (p0 >= p2) else (1 if p1 >= p2 else 2)
     return best if ensemble[best] > thresholds[best] else previous
+
+
+def warm_up() -> None:
+    """Load (or compile) the kernels now, with the argument types a tick passes: the first
+    call of each costs about half a second from numba's cache here (seconds without one), which
+    a service pays at start-up rather than at its first tick — where a lockstep replay's
+    inference took it for a late oracle and the bridge for a stale intent."""
+    eta, n_features, window = 1, 1, 2
+    weights, intercepts = np.zeros((eta, N_CLASSES, n_features)), np.zeros((eta, N_CLASSES, 1))
+    scores, filtered, logarithms = (np.ones((eta, N_CLASSES)) for _ in range(3))
+    shifted_scores(weights, intercepts, np.arange(n_features), np.zeros(n_features), scores)
+    np.exp(scores, out=scores)
+    history = np.zeros((eta, N_CLASSES, window))
+    filter_tick(scores, history, 0, 1, np.empty(window), filtered, logarithms)
+    decide_tick(filtered, logarithms, 0.5, np.zeros(N_CLASSES), 0, np.empty(eta), np.empty(3))
