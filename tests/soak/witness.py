@@ -1,7 +1,14 @@
 """What a monitor on the bus sees of a running system, reduced as it arrives so that an
 hour's run stays small: per device, every motor command (arrival, tick, source), the
 latency of each classifier command from its tick's last sensor reading, the commands that
-acted on stale intent, the safety events; and every presence change."""
+acted on stale intent, the safety events; and every presence change.
+
+Sensor readings and motor commands and states are read from the batches the services
+exchange (``keys.batches``), not from each device's own keys: subscribing to the per-device
+copies made every publisher send them and this process decode each one (3,200 samples a
+second at 4 devices), a load no clinic's monitor adds; at a lower priority than the
+batches, they were also the first to be dropped and delayed, so the witness counted ticks
+lost and commands late that the pipeline had not lost."""
 
 from __future__ import annotations
 
@@ -15,7 +22,9 @@ from typing import Any
 
 import zenoh
 
+from orthosis.errors import InvalidInputError
 from orthosis.wire import keys
+from orthosis.wire.tick_batches import decode_batch
 
 TICK_NS = 10_000_000
 # A classifier command whose tick is this old when it arrives moved the motor on stale
@@ -63,8 +72,8 @@ class PresenceChange:
 
 
 class BusWitness:
-    """Subscribes on ``session`` to every device's sensors, motor commands, events
-    and presence; ``close`` to stop. Thread-safe: Zenoh calls back on its own threads."""
+    """Subscribes on ``session`` to the sensor and motor batches, every device's events and
+    presence; ``close`` to stop. Thread-safe: Zenoh calls back on its own threads."""
 
     def __init__(self, session: zenoh.Session) -> None:
         self.devices: dict[str, DeviceRecord] = defaultdict(DeviceRecord)
@@ -73,9 +82,8 @@ class BusWitness:
         self._lock = threading.Lock()
         root = keys.ROOT
         self._subscribers = [
-            session.declare_subscriber(f"{root}/*/sensors/*", self._on_sensor),
-            session.declare_subscriber(f"{root}/*/motor/command", self._on_command),
-            session.declare_subscriber(f"{root}/*/motor/state", self._on_motor_state),
+            session.declare_subscriber(keys.batches("sensors"), self._on_sensors),
+            session.declare_subscriber(keys.batches("motor"), self._on_motor),
             session.declare_subscriber(f"{root}/*/events", self._on_event),
         ]
         self._presence = session.liveliness().declare_subscriber(
@@ -92,33 +100,59 @@ class BusWitness:
         with self._lock:
             return dict(self.devices), list(self.presence)
 
-    def _decoded(self, sample: zenoh.Sample) -> tuple[str, dict[str, Any]] | None:
+    def _items(self, sample: zenoh.Sample) -> list[tuple[str, str, dict[str, Any]]]:
+        """A batch's messages as (device, topic, fields); each malformed one counted."""
         try:
-            message = json.loads(sample.payload.to_bytes())
-            device = keys.device_of(str(sample.key_expr))
-        except ValueError:  # not JSON, not UTF-8, or not a device's key
+            items = decode_batch(sample.payload.to_bytes())
+        except InvalidInputError:
+            self.malformed += 1
+            return []
+        decoded = []
+        for item in items:
+            if (message := self._loaded(item.payload)) is not None:
+                decoded.append((item.device, item.topic, message))
+        return decoded
+
+    def _loaded(self, payload: bytes) -> dict[str, Any] | None:
+        try:
+            message = json.loads(payload)
+        except ValueError:  # not JSON, or not UTF-8
             self.malformed += 1
             return None
         if not isinstance(message, dict):
             self.malformed += 1
             return None
-        return device, message
+        return message
 
-    def _timed(self, sample: zenoh.Sample) -> tuple[str, dict[str, Any], int] | None:
-        """A sensor-timed message: its device, its fields and its ``sensor_time_ns``."""
-        if (decoded := self._decoded(sample)) is None:
-            return None
-        device, message = decoded
-        if (sensor_time_ns := _sensor_time_ns(message)) is None:
-            self.malformed += 1
-            return None
-        return device, message, sensor_time_ns
+    def _sensor_time_ns(self, message: dict[str, Any]) -> int | None:
+        value = message.get("sensor_time_ns")
+        if isinstance(value, int) and value >= 0:
+            return value
+        self.malformed += 1
+        return None
 
-    def _on_sensor(self, sample: zenoh.Sample) -> None:
+    def _on_sensors(self, sample: zenoh.Sample) -> None:
         now = time.time_ns()
-        if (timed := self._timed(sample)) is None:
-            return
-        device, _, sensor_time_ns = timed
+        for device, topic, message in self._items(sample):
+            if not topic.startswith("sensors/"):
+                continue  # labels and the simulation's true intent: not readings
+            if (sensor_time_ns := self._sensor_time_ns(message)) is not None:
+                self._sensor(device, sensor_time_ns, now)
+
+    def _on_motor(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        items = self._items(sample)
+        # States first: a command's trip is judged by the newest states, its batch's included.
+        for device, topic, message in items:
+            if topic == "motor/state":
+                self._motor_state(device, message, now)
+        for device, topic, message in items:
+            if topic != "motor/command":
+                continue
+            if (sensor_time_ns := self._sensor_time_ns(message)) is not None:
+                self._command(device, message, sensor_time_ns, now)
+
+    def _sensor(self, device: str, sensor_time_ns: int, now: int) -> None:
         tick = -(-sensor_time_ns // TICK_NS)  # the tick a reading completes
         with self._lock:
             record = self.devices[device]
@@ -134,11 +168,7 @@ class BusWitness:
                 for old in sorted(completed)[: len(completed) - _RECENT_TICKS]:
                     del completed[old]
 
-    def _on_command(self, sample: zenoh.Sample) -> None:
-        now = time.time_ns()
-        if (timed := self._timed(sample)) is None:
-            return
-        device, message, sensor_time_ns = timed
+    def _command(self, device: str, message: dict[str, Any], sensor_time_ns: int, now: int) -> None:
         tick = -(-sensor_time_ns // TICK_NS)
         source = str(message.get("source"))
         with self._lock:
@@ -167,11 +197,7 @@ class BusWitness:
                     }
                 )  # fmt: skip
 
-    def _on_motor_state(self, sample: zenoh.Sample) -> None:
-        now = time.time_ns()
-        if (decoded := self._decoded(sample)) is None:
-            return
-        device, message = decoded
+    def _motor_state(self, device: str, message: dict[str, Any], now: int) -> None:
         published_ns = message.get("wall_time_ns")
         if not isinstance(published_ns, int):
             self.malformed += 1
@@ -184,9 +210,13 @@ class BusWitness:
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         now = time.time_ns()
-        if (decoded := self._decoded(sample)) is None:
+        try:
+            device = keys.device_of(str(sample.key_expr))
+        except InvalidInputError:
+            self.malformed += 1
             return
-        device, message = decoded
+        if (message := self._loaded(sample.payload.to_bytes())) is None:
+            return
         with self._lock:
             self.devices[device].events.append(
                 (now, str(message.get("kind")), dict(message.get("details") or {}))
@@ -202,8 +232,3 @@ class BusWitness:
             self.presence.append(
                 PresenceChange(now, parts[1], parts[3], sample.kind == zenoh.SampleKind.PUT)
             )
-
-
-def _sensor_time_ns(message: dict[str, Any]) -> int | None:
-    value = message.get("sensor_time_ns")
-    return value if isinstance(value, int) and value >= 0 else None
