@@ -243,6 +243,7 @@ class DeviceBridge:
                 self.driver.hold()
             else:
                 self.driver.command(behaviour.command)
+            commanded_ns = time.time_ns()
             self._commands.put(
                 MotorCommandMessage(
                     device=self.device,
@@ -251,6 +252,7 @@ class DeviceBridge:
                     command=behaviour.command,
                     source=behaviour.source,
                     model_version=decision.model_version,
+                    wall_time_ns=commanded_ns,
                 )
             )
         sensor_time_ns = self.safety.sensor_time_ns or None

@@ -17,6 +17,7 @@ import threading
 import time
 from array import array
 from collections import defaultdict, deque
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,9 +38,10 @@ STALE_NS = 100_000_000
 _EPOCH_RESTART_NS = 1_000_000_000  # sensor time this far back: the device restarted
 SOURCES = ("classifier", "override", "watchdog", "calibration")
 _RECENT_TICKS = 400  # sensor completions kept for latency (4 s of ticks per device)
-# A command's trip from the bridge is taken as the fastest trip of the bridge's motor states
-# (stamped with its wall clock when published) that arrived in this span before it: the
-# least that can be subtracted, so the age at the bridge is never under-estimated.
+# A command's trip from the bridge: since the moment the bridge commanded the motor (the
+# command's ``wall_time_ns``; it may then wait in the bridge's batch until the round ends).
+# Without that stamp: the fastest trip of the bridge's motor states (stamped when published)
+# that arrived in this span before it, the least that can be subtracted.
 _TRIP_SPAN_NS = 100_000_000
 
 
@@ -186,10 +188,7 @@ class BusWitness:
             age_ns = now - sensor_time_ns - record.clock_offset_ns
             record.oldest_command_ms = max(record.oldest_command_ms, age_ns / 1e6)
             if age_ns > STALE_NS:
-                trips = [
-                    trip for arrival, trip in record.bridge_trips if arrival >= now - _TRIP_SPAN_NS
-                ]
-                trip_ns = max(0, min(trips)) if trips else 0
+                trip_ns = bridge_trip_ns(message, record.bridge_trips, now)
                 record.unsafe.append(
                     {
                         "arrival_ns": now, "seq": message.get("seq"), "age_ms": age_ns / 1e6,
@@ -232,3 +231,15 @@ class BusWitness:
             self.presence.append(
                 PresenceChange(now, parts[1], parts[3], sample.kind == zenoh.SampleKind.PUT)
             )
+
+
+def bridge_trip_ns(
+    command: dict[str, Any], bridge_trips: Iterable[tuple[int, int]], now: int
+) -> int:
+    """How long ago the bridge commanded the motor: from the command's own wall time, or (a
+    bridge that does not stamp it) the fastest of its motor states' recent trips."""
+    commanded_ns = command.get("wall_time_ns")
+    if isinstance(commanded_ns, int):
+        return now - commanded_ns
+    trips = [trip for arrival, trip in bridge_trips if arrival >= now - _TRIP_SPAN_NS]
+    return max(0, min(trips)) if trips else 0

@@ -11,7 +11,13 @@ import pytest
 from tests.soak import analysis
 from tests.soak.__main__ import parse_fault
 from tests.soak.faults import Fault, Injection
-from tests.soak.witness import SOURCES, STALE_NS, DeviceRecord, PresenceChange
+from tests.soak.witness import (
+    SOURCES,
+    STALE_NS,
+    DeviceRecord,
+    PresenceChange,
+    bridge_trip_ns,
+)
 
 MS = 1_000_000
 
@@ -120,3 +126,15 @@ def test_a_command_is_unsafe_by_its_age_when_it_left_the_bridge() -> None:
     starved = Injection(Fault("starve", ("motor_bridge",), 3.0), {}, started_ns=1_900 * MS)
     starved.figures["recovered_ns"] = 3_000 * MS
     assert analysis.unsafe_commands([stale], [starved], from_ns=1_000 * MS) == ([], [stale])
+
+
+def test_a_commands_trip_is_from_its_own_stamp_or_else_the_fastest_recent_state() -> None:
+    now = 5_000 * MS
+    # Decided 40 ms ago, then it waited in the bridge's batch: the states' trips do not count.
+    stamped = {"wall_time_ns": now - 40 * MS}
+    states = [(now - 50 * MS, 3 * MS), (now - 10 * MS, 2 * MS), (now - 500 * MS, 1 * MS)]
+    assert bridge_trip_ns(stamped, states, now) == 40 * MS
+    # Unstamped (an older bridge): the fastest trip of the last 100 ms, never below zero.
+    assert bridge_trip_ns({}, states, now) == 2 * MS
+    assert bridge_trip_ns({}, [(now, -1 * MS)], now) == 0
+    assert bridge_trip_ns({}, [], now) == 0

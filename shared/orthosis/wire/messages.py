@@ -163,9 +163,14 @@ class OracleStatus(SensorMessage):
 
 
 class MotorCommandMessage(SensorMessage):
+    """``wall_time_ns``: the bridge's wall clock when it commanded the motor (absent from
+    recordings made before it was added); how old the intent was when it moved the motor,
+    which the command's arrival elsewhere no longer tells once it waited in a batch."""
+
     command: MotorCommand
     source: Literal["classifier", "override", "watchdog", "calibration"]
     model_version: NonNegativeInt | None = None
+    wall_time_ns: NonNegativeInt | None = None
 
 
 class MotorState(SensorMessage):
