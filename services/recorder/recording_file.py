@@ -19,6 +19,7 @@ import orthosis
 from orthosis.wire.messages import Message
 from orthosis.wire.topic_schemas import json_schema_bytes, schema_name
 from orthosis_services.bus import ServiceError
+from orthosis_services.recorder.chunk_index_spill import SpilledChunkIndexes, spill_chunk_indexes
 from orthosis_services.recorder.file_sink import FileSink
 from orthosis_services.recorder.settings import Compression
 
@@ -113,11 +114,15 @@ class RecordingFile:
         self.message_counts: dict[str, int] = {}
         self.unwritten: dict[str, int] = {}
         self._chunk_bytes = 0
+        self._chunk_indexes: SpilledChunkIndexes | None = None
         try:
+            # An hour of chunk indexes held in memory was the recorder's growth.
+            self._chunk_indexes = spill_chunk_indexes(self._writer, path.parent)
             # The header is on disk before the first message arrives (the sink is unbuffered).
             self._writer.start(profile=PROFILE, library=library)
             self._writer.add_metadata("recording", dict(metadata))
         except OSError as error:
+            self._close_chunk_indexes()
             sink.close()
             raise RecorderError(f"cannot write {path}: {error}") from None
 
@@ -183,6 +188,7 @@ class RecordingFile:
         self._writer.add_metadata("recorder_stats", dict(metadata))
         self._writer.finish()  # type: ignore[no-untyped-call]  # mcap lacks "-> None"
         self._sink.close()
+        self._close_chunk_indexes()
 
     def end_unfinished(self, metadata: Mapping[str, str]) -> bool:
         """After a refused write: cut the file back to its last whole record and end it
@@ -211,6 +217,12 @@ class RecordingFile:
         """Close the file without finishing it (after a write error); it can be salvaged."""
         with contextlib.suppress(OSError):  # nothing is buffered: what reached the file is there
             self._sink.close()
+        self._close_chunk_indexes()
+
+    def _close_chunk_indexes(self) -> None:
+        if self._chunk_indexes is not None:
+            with contextlib.suppress(OSError):  # an unlinked file: closing it frees its space
+                self._chunk_indexes.close()
 
     def _register_channel(self, key: str, schema: type[Message]) -> int:
         schema_id = self._schemas.get(schema)
