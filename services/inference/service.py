@@ -11,7 +11,7 @@ from collections.abc import Callable, Sequence
 
 import zenoh
 
-from orthosis.algorithm import step_kernels
+from orthosis.kernels import step_kernels
 from orthosis.model.model_file import Model
 from orthosis_services.bus.device_runner import IDLE_WAKE_S, DeviceContext, serve_devices
 from orthosis_services.inference.device_inference import SERVICE, DeviceInference, barrier_for

@@ -11,9 +11,9 @@ from hypothesis.extra import numpy as hnp
 
 from orthosis.algorithm.algorithm_config import AlgorithmConfig, OracleSettings
 from orthosis.algorithm.batch import run_stream
-from orthosis.algorithm.batch_kernels import moving_median
 from orthosis.algorithm.streaming import DeviceStream
 from orthosis.errors import InvalidInputError
+from orthosis.kernels.batch_kernels import moving_median
 
 from .stream_fixtures import subject_and_ensemble
 

@@ -16,12 +16,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis.algorithm import batch_kernels, linear_discriminant
+from orthosis.algorithm import linear_discriminant
 from orthosis.algorithm.algorithm_config import AlgorithmConfig
 from orthosis.algorithm.ensemble import Ensemble, stack_coefficients
 from orthosis.array_types import FloatArray
 from orthosis.errors import InvalidInputError
 from orthosis.intents import INITIAL_INTENT, INITIAL_MOTOR_COMMAND, N_CLASSES
+from orthosis.kernels import batch_kernels
 
 CHUNK_TICKS = 4096
 # Ticks computed ahead of the scan, at the start of a chunk and right after an update (for

@@ -24,7 +24,6 @@ from orthosis.algorithm.learner_document import (
     ensemble_to_documents,
 )
 from orthosis.algorithm.linear_discriminant import update
-from orthosis.algorithm.step_kernels import decide_tick, filter_tick, shifted_scores
 from orthosis.array_types import FloatArray
 from orthosis.errors import InvalidInputError
 from orthosis.intents import (
@@ -35,6 +34,7 @@ from orthosis.intents import (
     MotorCommand,
     next_motor_command,
 )
+from orthosis.kernels.step_kernels import decide_tick, filter_tick, shifted_scores
 
 
 @dataclass(frozen=True)

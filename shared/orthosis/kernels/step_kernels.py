@@ -15,9 +15,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from orthosis.algorithm.batch_kernels import compiled
 from orthosis.array_types import FloatArray
 from orthosis.intents import N_CLASSES
+from orthosis.kernels.batch_kernels import compiled
 
 _LN3 = math.log(3.0)
 
