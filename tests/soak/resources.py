@@ -1,9 +1,11 @@
-"""Every process's resident memory over a soak, sampled from /proc, and its growth per hour:
-the least-squares slope over the longest-lived instance of each service, its warm-up (the
-first quarter of that instance's life) left out."""
+"""Every process's resident memory and CPU time over a soak, sampled from /proc: memory's
+growth per hour (the least-squares slope over the longest-lived instance of each service,
+its warm-up, the first quarter of that instance's life, left out) and each service's share
+of a core (all its instances), which tells whether the host had the CPU the soak asked of it."""
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections import defaultdict
@@ -15,6 +17,7 @@ import numpy as np
 SAMPLE_INTERVAL_S = 5.0
 _WARM_UP_FRACTION = 0.25
 _MIN_SAMPLES = 6
+_CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
 
 def resident_mb(pid: int) -> float | None:
@@ -28,12 +31,24 @@ def resident_mb(pid: int) -> float | None:
     return None  # a zombie has no memory left
 
 
-class MemorySampler:
+def cpu_seconds(pid: int) -> float | None:
+    """User plus system CPU time ``pid`` has used (``/proc/PID/stat``), None once it is gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    # The command name, in parentheses, may hold spaces: the fields start after its ')'.
+    fields = stat.rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS_PER_S  # utime, stime
+
+
+class ResourceSampler:
     """Samples the processes ``pids()`` names (service → pid) in a thread until ``close``."""
 
     def __init__(self, pids: Callable[[], dict[str, int]]) -> None:
         self._pids = pids
         self.samples: dict[tuple[str, int], list[tuple[float, float]]] = defaultdict(list)
+        self.cpu: dict[tuple[str, int], list[tuple[float, float]]] = defaultdict(list)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="memory", daemon=True)
         self._thread.start()
@@ -48,6 +63,8 @@ class MemorySampler:
             for service, pid in self._pids().items():
                 if (mb := resident_mb(pid)) is not None:
                     self.samples[(service, pid)].append((now, mb))
+                if (used := cpu_seconds(pid)) is not None:
+                    self.cpu[(service, pid)].append((now, used))
             if self._stop.wait(SAMPLE_INTERVAL_S):
                 return
 
@@ -73,3 +90,16 @@ class MemorySampler:
                 "rss_mb_last": float(values[-1]),
             }
         return figures
+
+    def cpu_percent(self) -> dict[str, float]:
+        """Per service: the CPU its instances used between their first and last samples, as a
+        percentage of one core over the whole sampled span (so 200 % is all of two cores). An
+        instance killed between samples loses its last interval's CPU: a slight undercount."""
+        times = [t for series in self.cpu.values() for t, _ in series]
+        if not times or max(times) <= min(times):
+            return {}
+        wall_s = max(times) - min(times)
+        used: dict[str, float] = defaultdict(float)
+        for (service, _pid), series in self.cpu.items():
+            used[service] += series[-1][1] - series[0][1]
+        return {service: 100.0 * s / wall_s for service, s in sorted(used.items())}

@@ -19,7 +19,7 @@ from tests.integration.conftest import free_port
 from tests.integration.launcher_harness import Launcher, monitor_config, start_launcher
 from tests.soak import analysis
 from tests.soak.faults import Fault, Injection, inject
-from tests.soak.resources import MemorySampler
+from tests.soak.resources import ResourceSampler
 from tests.soak.therapist import Therapist, therapist_token
 from tests.soak.witness import SOURCES, BusWitness, DeviceRecord, PresenceChange
 
@@ -98,7 +98,7 @@ def _soak(
     def pids() -> dict[str, int]:
         return {"launcher": launcher.process.pid, **launcher.pids_file()}
 
-    memory = MemorySampler(pids)
+    memory = ResourceSampler(pids)
     session = zenoh.open(monitor_config(launcher))
     witness = BusWitness(session)
     therapist = Therapist.of(url, therapist_token(launcher.state_dir), devices, rng)
@@ -180,7 +180,7 @@ def _figures(
     witness: BusWitness,
     injections: list[Injection],
     therapist: Therapist,
-    memory: MemorySampler,
+    memory: ResourceSampler,
     start_ns: int,
     end_ns: int,
 ) -> dict[str, Any]:
@@ -219,6 +219,7 @@ def _figures(
         "seed": plan.seed,
         "rss_mb_slope_per_hour": {s: f["slope_mb_per_hour"] for s, f in slopes.items()},
         "memory": slopes,
+        "cpu_percent_of_a_core": memory.cpu_percent(),
         "ticks_lost": sum(outside for outside, _ in lost.values()),
         "gaps_outside_faults": [
             {"device": device, "at_s": (arrival - start_ns) / 1e9, "ticks": ticks}

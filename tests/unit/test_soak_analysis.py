@@ -5,10 +5,12 @@ are tested on records built by hand."""
 from __future__ import annotations
 
 import argparse
+import os
+import time
 
 import pytest
 
-from tests.soak import analysis
+from tests.soak import analysis, resources
 from tests.soak.__main__ import parse_fault
 from tests.soak.faults import Fault, Injection
 from tests.soak.witness import (
@@ -138,3 +140,24 @@ def test_a_commands_trip_is_from_its_own_stamp_or_else_the_fastest_recent_state(
     assert bridge_trip_ns({}, states, now) == 2 * MS
     assert bridge_trip_ns({}, [(now, -1 * MS)], now) == 0
     assert bridge_trip_ns({}, [], now) == 0
+
+
+def test_cpu_is_read_from_proc_and_summed_over_a_services_instances() -> None:
+    before = resources.cpu_seconds(os.getpid())
+    deadline = time.process_time() + 0.2
+    while time.process_time() < deadline:
+        pass  # burn 0.2 s of this process's CPU
+    after = resources.cpu_seconds(os.getpid())
+    assert before is not None
+    assert after is not None
+    assert after - before >= 0.15  # clock ticks are 10 ms
+    assert resources.cpu_seconds(2**22 + 1) is None  # beyond pid_max: no such process
+
+    sampler = resources.ResourceSampler(dict)  # nothing to sample: filled by hand below
+    sampler.close()
+    assert sampler.cpu_percent() == {}
+    # Two instances of inference (killed and restarted) and one bridge, over 10 s of samples.
+    sampler.cpu[("inference", 1)] = [(100.0, 5.0), (104.0, 6.0)]
+    sampler.cpu[("inference", 2)] = [(105.0, 0.5), (110.0, 2.0)]
+    sampler.cpu[("motor_bridge", 3)] = [(100.0, 1.0), (110.0, 3.0)]
+    assert sampler.cpu_percent() == pytest.approx({"inference": 25.0, "motor_bridge": 20.0})
