@@ -109,8 +109,11 @@ def _soak(
         spacing_s = plan.minutes * 60.0 / (len(faults) + 1)
         next_fault = time.monotonic() + spacing_s
         next_action = time.monotonic() + plan.therapist_interval_s / 2
-        # A schedule given fault by fault is run to its end, however long recoveries take.
-        while (now := time.monotonic()) < deadline or faults:
+        # A schedule given fault by fault is run to its end, however long recoveries take; a
+        # random one ends with the soak's minutes: each fault's wait for recovery lengthens its
+        # spacing, so the later ones may not fit (``faults_injected`` says how many did).
+        given = plan.faults is not None
+        while (now := time.monotonic()) < deadline or (given and faults):
             if faults and now >= next_fault:
                 quiet = therapist.wait_until_no_calibration(CALIBRATION_WAIT_S)
                 injection = inject(faults.pop(0), pids)
