@@ -17,6 +17,12 @@ INTENT_CHAIN = frozenset({"device_emulator", "gateway", "standardiser", "inferen
 # The motor bridge's loss: the device's firmware holds the motor (its heartbeat timeout).
 FIRMWARE_HOLDS = frozenset({"motor_bridge"})
 RECOVERED_RUN_TICKS = 50  # consecutive classifier ticks on every device: the loop is back
+# The soak's measured start: a longer run. On a loaded start the first seconds still lose
+# ticks, and the bridge's clock offset, learnt from the fastest feature arrival so far, is
+# then late by tens of ms, so it takes intents as fresher than the monitor (which has the
+# whole run's fastest arrival) does: a CI run had commands judged 121-124 ms old 0.6-0.9 s
+# after a 50-tick run. Those before the start are still reported (start_up_late_commands).
+SETTLED_RUN_TICKS = 200
 _CLASSIFIER = SOURCES.index("classifier")
 _WATCHDOG = SOURCES.index("watchdog")
 _EPOCH_RESTART_TICKS = 1_000  # a tick this far back: the device restarted its clock
@@ -39,6 +45,12 @@ def hold_ms(injection: Injection, devices: dict[str, DeviceRecord], until_ns: in
                 for index in range(start, len(record.arrival_ns))
                 if record.source[index] == _WATCHDOG and record.arrival_ns[index] <= until_ns
             ][:1]
+            if not held and start > 0 and record.source[start - 1] == _WATCHDOG:
+                # Already held when the fault came (a host so loaded that the intents were
+                # stale before a kill, in CI): the bridge sends one watchdog command as it
+                # holds, then none until a fresh intent. With no hold after the fault, any
+                # release after it was the recovery's: intents cannot have kept flowing.
+                held = [injection.started_ns]
         else:
             held = [
                 arrival for arrival, kind, _ in record.events
@@ -54,16 +66,17 @@ def recovered_at(
     injection: Injection,
     devices: dict[str, DeviceRecord],
     presence: Sequence[PresenceChange],
+    run_ticks: int = RECOVERED_RUN_TICKS,
 ) -> int | None:
     """When the system was whole again after ``injection`` (wall ns): every service it hit
-    present again, and every device on a run of ``RECOVERED_RUN_TICKS`` consecutive
-    classifier commands that started after the fault ended. None: not (yet)."""
+    present again, and every device on a run of ``run_ticks`` consecutive classifier
+    commands that started after the fault ended. None: not (yet)."""
     back = _presence_back(injection, presence, devices.keys())
     if back is None:
         return None
     latest = back
     for record in devices.values():
-        run_at = _classifier_run_after(record, max(injection.ended_ns, back))
+        run_at = _classifier_run_after(record, max(injection.ended_ns, back), run_ticks)
         if run_at is None:
             return None
         latest = max(latest, run_at)
@@ -89,9 +102,9 @@ def _presence_back(
     return back
 
 
-def _classifier_run_after(record: DeviceRecord, after_ns: int) -> int | None:
-    """The arrival of the command completing the first run of consecutive classifier ticks
-    that starts after ``after_ns``."""
+def _classifier_run_after(record: DeviceRecord, after_ns: int, run_ticks: int) -> int | None:
+    """The arrival of the command completing the first run of ``run_ticks`` consecutive
+    classifier ticks that starts after ``after_ns``."""
     start = bisect.bisect_right(record.arrival_ns, after_ns)
     run, previous = 0, None
     for index in range(start, len(record.arrival_ns)):
@@ -100,7 +113,7 @@ def _classifier_run_after(record: DeviceRecord, after_ns: int) -> int | None:
         tick = record.tick[index]
         run = run + 1 if previous is not None and tick == previous + 1 else 1
         previous = tick
-        if run >= RECOVERED_RUN_TICKS:
+        if run >= run_ticks:
             return record.arrival_ns[index]
     return None
 

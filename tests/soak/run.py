@@ -137,13 +137,14 @@ def _soak(
 
 
 def _wait_for_the_loop(witness: BusWitness, devices: list[str]) -> int:
-    """Wait until every device is on a run of classifier commands; the measured start."""
+    """Wait until every device is on a run of ``SETTLED_RUN_TICKS`` classifier commands;
+    the measured start."""
     begun = Injection(Fault("freeze", ()), {}, time.time_ns(), time.time_ns())
     deadline = time.monotonic() + WARM_UP_TIMEOUT_S
     while time.monotonic() < deadline:
         records, presence = witness.snapshot()
         if set(devices) <= records.keys():
-            at = analysis.recovered_at(begun, records, presence)
+            at = analysis.recovered_at(begun, records, presence, analysis.SETTLED_RUN_TICKS)
             if at is not None:
                 return at
         time.sleep(_POLL_S)

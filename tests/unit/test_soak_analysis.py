@@ -77,6 +77,14 @@ def test_a_hold_is_the_bridges_first_watchdog_command_after_the_fault() -> None:
     assert analysis.hold_ms(off_the_path, {"d1": record}, until_ns=5_000 * MS) is None
 
 
+def test_a_motor_the_watchdog_already_held_at_the_fault_is_held_at_once() -> None:
+    fault = Injection(Fault("kill", ("inference",)), {}, started_ns=1_000 * MS)
+    held = record_of([(800, 1, "classifier"), (900, 1, "watchdog"), (3_000, 200, "classifier")])
+    assert analysis.hold_ms(fault, {"d1": held}, until_ns=5_000 * MS) == 0.0
+    never_held = record_of([(900, 1, "classifier"), (3_000, 200, "classifier")])
+    assert analysis.hold_ms(fault, {"d1": never_held}, until_ns=5_000 * MS) is None
+
+
 @pytest.mark.parametrize(
     ("text", "fault"),
     [
