@@ -12,6 +12,11 @@ from orthosis_services.motor_bridge.motor_driver import MotorReading
 class SafetySettings:
     watchdog_timeout_s: float = 0.1
     calibration_lapse_s: float = 2.0
+    # Refuse an intent that comes before the device's first feature tick: its age by the
+    # host's clock cannot be told yet. A bridge driving a real motor sets it: one restarted
+    # in a CI soak took a 560 ms-old intent, its first, as fresh (a feature 9 ms later showed
+    # the next one 544 ms old). Off for a simulated motor and for tests that send intents alone.
+    intent_needs_a_feature: bool = False
 
     def __post_init__(self) -> None:
         if not self.watchdog_timeout_s > 0:

@@ -310,6 +310,13 @@ class MotorSafety:
                 f"seq {message.seq} waited {(now_ns - received_ns) / 1e6:.0f} ms before processing",
                 message.sensor_time_ns,
             )
+        if self.settings.intent_needs_a_feature and not self._sensor_clock.observed:
+            return Rejection(
+                "stale_intent",
+                f"seq {message.seq} came before the device's first feature tick: how long ago "
+                "it was sensed cannot be told by the host's clock yet",
+                message.sensor_time_ns,
+            )
         age = self._sensor_clock.age_ns(message.sensor_time_ns, now_ns)
         if age > timeout:
             return Rejection(

@@ -37,6 +37,11 @@ class SensorClock:
         while self._candidates[0][0] < sensor_time_ns - self._window_ns:
             self._candidates.popleft()
 
+    @property
+    def observed(self) -> bool:
+        """Whether a feature tick was observed: before one, no age can be told."""
+        return bool(self._candidates)
+
     def age_ns(self, sensor_time_ns: int, now_ns: int) -> int:
         """How long ago, by the host's clock, tick ``sensor_time_ns`` was sensed (beyond the
         fastest delivery seen); 0 before any tick was observed."""

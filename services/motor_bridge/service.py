@@ -319,6 +319,7 @@ class MotorBridge:
             SafetySettings(
                 watchdog_timeout_s=settings.watchdog_timeout_ms / 1e3,
                 calibration_lapse_s=settings.calibration_lapse_s,
+                intent_needs_a_feature=settings.motor == "serial",
             ),
             MotionLimits(
                 settings.min_position_counts,

@@ -502,3 +502,29 @@ def test_speed_limit_violation_is_a_fault() -> None:
 def test_rejects_a_non_positive_timeout() -> None:
     with pytest.raises(ValueError, match="positive"):
         SafetySettings(watchdog_timeout_s=0.0)
+
+
+def test_a_bridge_that_needs_a_feature_refuses_an_intent_before_the_first_one() -> None:
+    # A restarted bridge whose first intent came before any feature tick: sensed long ago,
+    # but with nothing to tell its age by, it looked fresh.
+    settings = SafetySettings(watchdog_timeout_s=0.1, intent_needs_a_feature=True)
+    safety = MotorSafety(settings, model_version=1)
+    first = send(safety, intent_message(1, Intent.OPEN, sensor_time_ns=10 * MS), 600 * MS)
+    assert first.rejection is not None
+    assert "before the device's first feature tick" in first.rejection.text
+    assert first.decision is None
+    safety.features(580 * MS, received_ns=582 * MS)
+    stale = send(safety, intent_message(2, Intent.OPEN, sensor_time_ns=20 * MS), 601 * MS)
+    assert stale.rejection is not None
+    assert "by the host's clock" in stale.rejection.text
+    fresh = send(safety, intent_message(3, Intent.OPEN, sensor_time_ns=580 * MS), 603 * MS)
+    assert fresh.rejection is None
+    assert fresh.decision is not None
+
+
+def test_without_the_setting_an_intent_before_any_feature_is_taken() -> None:
+    # A simulated motor, a replay's or a test's bridge that is sent intents alone.
+    safety = MotorSafety(SafetySettings(watchdog_timeout_s=0.1), model_version=1)
+    taken = send(safety, intent_message(1, Intent.OPEN, sensor_time_ns=10 * MS), 600 * MS)
+    assert taken.rejection is None
+    assert taken.decision is not None
