@@ -23,6 +23,7 @@ from orthosis.wire.keys import Modality
 from orthosis.wire.messages import (
     Cue,
     Event,
+    FeatureVector,
     LabelSample,
     MotorPositionSample,
     Override,
@@ -38,8 +39,10 @@ NEAR_EXTENDED, NEAR_RETRACTED = 500.0, 4_500.0
 
 
 class IntentFeed:
-    """Fresh intents at 50 Hz from a thread (as inference would send them), of the intent
-    set last; stops when ``close`` is called."""
+    """Fresh intents at 50 Hz from a thread, of the intent set last, each after a feature tick
+    of its sensor time (as the standardiser and inference would send them: a bridge on a real
+    motor refuses an intent before the device's first feature tick); stops when ``close`` is
+    called."""
 
     def __init__(self, session: zenoh.Session, intent: Intent) -> None:
         self.intent = intent
@@ -53,6 +56,11 @@ class IntentFeed:
         while not self._stop.wait(0.02):
             seq += 1
             sensor_time_ns = round((time.monotonic() - start) * 1e9)
+            features = FeatureVector(
+                device=DEVICE, seq=seq, sensor_time_ns=sensor_time_ns, feature_names=["e1"],
+                features=[0.0], model_version=1,
+            )  # fmt: skip
+            put(self._session, keys.features(DEVICE), features)
             put(
                 self._session,
                 keys.intent(DEVICE),
