@@ -37,7 +37,12 @@ EVERY_FAULT = (
 
 @pytest.mark.timeout(1200)  # eleven faults, each given up to a minute to recover
 def test_every_fault_holds_the_motor_and_the_system_comes_back(tmp_path: Path) -> None:
-    plan = SoakPlan(minutes=2.0, devices=2, seed=3, faults=EVERY_FAULT)
+    # One device: this 2-core host gives `orthosis up` 1.2 cores for one emulated device and
+    # 1.5 for two (docs/faults.md), before the soak's monitor, restarts and calibrations. At
+    # two, CI runs had p99 latencies of 41-84 ms and a 37 s restart of the control plane, in
+    # which the bridge took intents 125-140 ms old (its clock's 10 s window had absorbed the
+    # load): a test of the host. The 10- and 60-minute soaks run four devices.
+    plan = SoakPlan(minutes=2.0, devices=1, seed=3, faults=EVERY_FAULT)
     figures = run_soak(plan, tmp_path / "soak")
     print(json.dumps(figures, indent=2))  # shown when the test fails
     assert figures["faults_injected"] == len(EVERY_FAULT)
