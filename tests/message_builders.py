@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 from orthosis.intents import Intent
 from orthosis.wire import keys
-from orthosis.wire.messages import DeviceConfig, IntentMessage, Override, encode
+from orthosis.wire.messages import DeviceConfig, FeatureVector, IntentMessage, Override, encode
 from orthosis.wire.tick_batches import BatchItem, encode_batch
 
 MS = 1_000_000
@@ -33,6 +33,14 @@ def intent_message(
         model_version=model_version,
         config_version=0,
     )
+
+
+def feature_tick(seq: int, sensor_time_ns: int, *, device: str = "d1") -> FeatureVector:
+    """A feature tick of one feature: what the motor bridge reads of it is its sensor time."""
+    return FeatureVector(
+        device=device, seq=seq, sensor_time_ns=sensor_time_ns, feature_names=["e1"],
+        features=[0.0], model_version=1,
+    )  # fmt: skip
 
 
 def forged_writes(device: str) -> dict[str, bytes]:

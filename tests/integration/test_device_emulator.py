@@ -23,7 +23,6 @@ from orthosis.wire.keys import Modality
 from orthosis.wire.messages import (
     Cue,
     Event,
-    FeatureVector,
     LabelSample,
     MotorPositionSample,
     Override,
@@ -31,7 +30,7 @@ from orthosis.wire.messages import (
 from orthosis_services.serial_link.frames import encode_frame
 from tests.integration.conftest import Collect, Collector, ServiceProcess, StartService
 from tests.integration.motor_bridge_harness import EXTEND, RETRACT, Bridge, put
-from tests.message_builders import intent_message
+from tests.message_builders import feature_tick, intent_message
 
 DEVICE = "d1"
 # Encoder counts of the emulated motor: extended near 0, retracted above 5,000.
@@ -56,10 +55,7 @@ class IntentFeed:
         while not self._stop.wait(0.02):
             seq += 1
             sensor_time_ns = round((time.monotonic() - start) * 1e9)
-            features = FeatureVector(
-                device=DEVICE, seq=seq, sensor_time_ns=sensor_time_ns, feature_names=["e1"],
-                features=[0.0], model_version=1,
-            )  # fmt: skip
+            features = feature_tick(seq, sensor_time_ns, device=DEVICE)
             put(self._session, keys.features(DEVICE), features)
             put(
                 self._session,

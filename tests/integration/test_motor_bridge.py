@@ -16,11 +16,7 @@ import zenoh
 
 from orthosis.intents import Intent
 from orthosis.wire import keys
-from orthosis.wire.messages import (
-    FeatureVector,
-    Override,
-    encode,
-)
+from orthosis.wire.messages import Override, encode
 from tests.integration.conftest import (
     Collect,
     StartService,
@@ -36,7 +32,7 @@ from tests.integration.motor_bridge_harness import (
     put,
     start_bridge,
 )
-from tests.message_builders import intent_message
+from tests.message_builders import feature_tick, intent_message
 
 MS = 1_000_000
 
@@ -177,11 +173,7 @@ def test_sensor_time_watchdog_and_stale_intents(
     start_bridge(start_service, ["d1"], "--watchdog-timeout-ms", "1000")
     put(session, keys.intent("d1"), intent_message(1, Intent.OPEN, sensor_time_ns=1_000 * MS))
     bridge.command_for(1)
-    features = FeatureVector(
-        device="d1", seq=1, sensor_time_ns=2_600 * MS, feature_names=["e1"], features=[0.0],
-        model_version=1,
-    )  # fmt: skip
-    put(session, keys.features("d1"), features)
+    put(session, keys.features("d1"), feature_tick(1, 2_600 * MS))
     bridge.event("watchdog_hold", clock="sensor_time")
     put(session, keys.intent("d1"), intent_message(2, Intent.OPEN, sensor_time_ns=1_100 * MS))
     bridge.event("rejected", reason="stale_intent")
