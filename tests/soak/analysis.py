@@ -31,8 +31,9 @@ _EPOCH_RESTART_TICKS = 1_000  # a tick this far back: the device restarted its c
 def hold_ms(injection: Injection, devices: dict[str, DeviceRecord], until_ns: int) -> float | None:
     """How long after the fault every device's motor was held (the slowest device), or None
     when no hold was due (a service off the intents' path) or one never came: for the
-    intents' path, the motor bridge's first watchdog command; for the bridge itself, the
-    gateway's report that the device's firmware holds the motor."""
+    intents' path, the motor bridge's first watchdog command (0 ms when its watchdog already
+    held the motor at the fault); for the bridge itself, the gateway's report that the
+    device's firmware holds the motor."""
     services = set(injection.fault.services)
     if not services & (INTENT_CHAIN | FIRMWARE_HOLDS):
         return None
